@@ -1,0 +1,96 @@
+"""The ``hzdjax`` command line.
+
+    hzdjax check [ROBOT] [--states N]     JAX dynamics vs MuJoCo on random states
+
+Exit status: 0 on success, 2 on bad input (one line naming the file, field and problem),
+1 on an internal failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from hzdjax.errors import HzdError
+
+
+def _cmd_check(args) -> int:
+    import mujoco
+    import numpy as np
+
+    import hzdjax
+    from hzdjax.model.check import QUANTITIES, jax_quantities, mujoco_quantities, random_states
+
+    hzdjax.enable_compilation_cache()
+    robot = hzdjax.load_robot(args.robot)
+    print(f"robot {robot.name}: {robot.mjcf_path}")
+    print(
+        f"  sim model: nq {robot.sim.nq}, nv {robot.sim.nv}, {robot.sim.nbody} bodies, "
+        f"{len(robot.sim.loops)} loop closures, mass {robot.sim.total_mass:.4f} kg"
+    )
+    print(
+        f"  opt model: nq {robot.opt.nq}, nv {robot.opt.nv}, {len(robot.opt.loops)} loop "
+        f"constraints, {robot.nu} actuators, mass {robot.opt.total_mass:.4f} kg"
+    )
+    models = {
+        "sim": (robot.sim_mj, robot.sim),
+        "opt": (mujoco.MjModel.from_xml_string(robot.opt_xml), robot.opt),
+    }
+    header = f"{'quantity':<10}" + "".join(f"{name + ' rel. err':>16}" for name in models)
+    rows = {q: [] for q in QUANTITIES}
+    worst = 0.0
+    for name, (m, model) in models.items():
+        qpos, qvel = random_states(m, args.states, seed=args.seed)
+        t0 = time.perf_counter()
+        ref = mujoco_quantities(m, qpos, qvel)
+        t1 = time.perf_counter()
+        ours = {k: np.asarray(v) for k, v in jax_quantities(model)(qpos, qvel).items()}
+        t2 = time.perf_counter()
+        print(f"  {name}: MuJoCo {t1 - t0:.2f} s, JAX {t2 - t1:.1f} s (incl. compilation)")
+        for q in QUANTITIES:
+            err = _rel(ours[q], ref[q])
+            rows[q].append(err)
+            worst = max(worst, err)
+    print(f"\nJAX vs MuJoCo on {args.states} random states (max-norm relative error):")
+    print(header)
+    for q, errs in rows.items():
+        print(f"{q:<10}" + "".join(f"{e:>16.2e}" for e in errs))
+    ok = worst <= args.tol
+    print(f"\nworst {worst:.2e}: {'PASS' if ok else 'FAIL'} (tolerance {args.tol:g})")
+    return 0 if ok else 1
+
+
+def _rel(a, b) -> float:
+    from hzdjax.model.check import rel_err
+
+    return rel_err(a, b)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hzdjax", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("check", help="compare the JAX dynamics with MuJoCo on random states")
+    c.add_argument("robot", nargs="?", default="digit", help="asset name or robot.yaml path")
+    c.add_argument("--states", type=int, default=200, help="number of random states")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--tol", type=float, default=1e-10, help="relative tolerance")
+    c.set_defaults(func=_cmd_check)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except HzdError as e:
+        print(f"hzdjax: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hzdjax: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

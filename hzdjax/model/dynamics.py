@@ -1,0 +1,189 @@
+"""Mass matrix (CRBA), bias forces (RNEA), passive forces, centre of mass, centroidal
+momentum, loop closures: MuJoCo's mj_crb / mj_rne / mj_passive / subtree_com, in JAX.
+
+Every spatial quantity is expressed in the world frame about the world origin, so
+propagation along the tree is a sum over ancestors (or descendants): each algorithm is a few
+masked matrix products over the static ancestry masks of :class:`TreeMasks`.
+
+Notation:
+  I_O (nbody, 6, 6): body spatial inertias about the origin;  crb: composite (subtree) ones;
+  cvel (nbody, 6): body spatial velocities;  cacc: velocity-product accelerations (qacc = 0)
+  including -gravity at the root (the gravity trick of RNEA).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from hzdjax.model import spatial as sp
+from hzdjax.model.kinematics import Kinematics, forward_kinematics, point_jacobian
+from hzdjax.model.tree import BALL, FREE, HINGE, SLIDE, Model
+
+
+def body_inertias(model: Model, kin: Kinematics) -> jnp.ndarray:
+    """(nbody, 6, 6) spatial inertia of each body about the world origin."""
+    I_com = kin.xi_mat @ (model.body_inertia[:, :, None] * jnp.swapaxes(kin.xi_mat, -1, -2))
+    return sp.spatial_inertia(model.body_mass, kin.xi_pos, I_com)
+
+
+def _mask(model: Model, name: str, dtype):
+    return jnp.asarray(getattr(model.masks, name), dtype)
+
+
+def mass_matrix(model: Model, qpos: jnp.ndarray) -> jnp.ndarray:
+    """(nv, nv) joint-space inertia matrix incl. armature (MuJoCo's mj_fullM of qM)."""
+    model = model.astype(qpos.dtype)
+    kin = forward_kinematics(model, qpos)
+    return _crba(model, kin)
+
+
+def _crba(model: Model, kin: Kinematics) -> jnp.ndarray:
+    dt = kin.cdof.dtype
+    crb = jnp.einsum("bc,cij->bij", _mask(model, "subtree", dt), body_inertias(model, kin))
+    # F[d] = crb(body of d) cdof[d];  M[d, e] = cdof[e] . F[d] for e an ancestor of d
+    F = jnp.einsum("dij,dj->di", crb[jnp.asarray(model.dof_body)], kin.cdof)
+    lower = (F @ kin.cdof.T) * _mask(model, "dof_anc", dt)
+    M = lower + lower.T - jnp.diag(jnp.diag(lower))
+    return M + jnp.diag(model.dof_armature)
+
+
+def _velocities(model: Model, kin: Kinematics, qvel: jnp.ndarray):
+    """Body velocities cvel (nbody, 6) and velocity-product accelerations cacc (nbody, 6)."""
+    dt = qvel.dtype
+    V = kin.cdof * qvel[:, None]  # each dof's contribution to spatial velocity
+    cvel = _mask(model, "body_dof", dt) @ V
+    cvel_before = _mask(model, "dof_frame", dt) @ V  # velocity of the frame each dof rides on
+    cdof_dot = sp.cross_motion(cvel_before, kin.cdof)
+    grav = jnp.concatenate([jnp.zeros(3, dt), -model.gravity])
+    cacc = grav + _mask(model, "body_dof", dt) @ (cdof_dot * qvel[:, None])
+    return cvel, cacc
+
+
+def bias_force(model: Model, qpos: jnp.ndarray, qvel: jnp.ndarray) -> jnp.ndarray:
+    """(nv,) Coriolis, centrifugal and gravity forces C(q, v) v + g (MuJoCo's qfrc_bias)."""
+    model = model.astype(qpos.dtype)
+    kin = forward_kinematics(model, qpos)
+    return _rne(model, kin, qvel)
+
+
+def _rne(model: Model, kin: Kinematics, qvel: jnp.ndarray) -> jnp.ndarray:
+    dt = qvel.dtype
+    I_O = body_inertias(model, kin)
+    cvel, cacc = _velocities(model, kin, qvel)
+    h = jnp.einsum("bij,bj->bi", I_O, cvel)
+    f = jnp.einsum("bij,bj->bi", I_O, cacc) + sp.cross_force(cvel, h)
+    f_sub = _mask(model, "subtree", dt) @ f  # force transmitted by each body's joint(s)
+    return jnp.sum(kin.cdof * f_sub[jnp.asarray(model.dof_body)], -1)
+
+
+class Dynamics(NamedTuple):
+    M: jnp.ndarray  # (nv, nv) mass matrix incl. armature
+    bias: jnp.ndarray  # (nv,) C v + g
+    kin: Kinematics
+
+
+def dynamics(model: Model, qpos: jnp.ndarray, qvel: jnp.ndarray) -> Dynamics:
+    """Mass matrix and bias forces from one forward-kinematics pass."""
+    model = model.astype(qpos.dtype)
+    kin = forward_kinematics(model, qpos)
+    return Dynamics(_crba(model, kin), _rne(model, kin, qvel), kin)
+
+
+def passive_force(model: Model, qpos: jnp.ndarray, qvel: jnp.ndarray) -> jnp.ndarray:
+    """(nv,) joint springs and dampers (MuJoCo's qfrc_passive without fluid forces)."""
+    model = model.astype(qpos.dtype)
+    parts = []
+    for j, t in enumerate(model.jnt_type):
+        a, k = model.jnt_qposadr[j], model.jnt_stiffness[j]
+        if t in (HINGE, SLIDE):
+            parts.append(-k * (qpos[a : a + 1] - model.qpos_spring[a : a + 1]))
+            continue
+        off = 3 if t == FREE else 0
+        lin = [-k * (qpos[a : a + 3] - model.qpos_spring[a : a + 3])] if t == FREE else []
+        q, q_ref = qpos[a + off : a + off + 4], model.qpos_spring[a + off : a + off + 4]
+        # MuJoCo's mju_subQuat: rotation vector of q_ref^-1 * q, in the joint's local frame
+        dq = sp.quat_to_rotvec(sp.quat_mul(sp.quat_conj(q_ref), sp.quat_normalize(q)))
+        parts += lin + [-k * dq]
+    spring = jnp.concatenate(parts) if parts else jnp.zeros(0, qpos.dtype)
+    return spring - model.dof_damping * qvel
+
+
+assert BALL  # (BALL handled with FREE's rotational part above)
+
+
+class CentreOfMass(NamedTuple):
+    pos: jnp.ndarray  # (3,) world position of the whole-body centre of mass
+    jac: jnp.ndarray  # (3, nv) its Jacobian
+
+
+def com(model: Model, qpos: jnp.ndarray) -> CentreOfMass:
+    """Whole-body centre of mass and its Jacobian (MuJoCo's subtree_com[0], mj_jacSubtreeCom)."""
+    model = model.astype(qpos.dtype)
+    kin = forward_kinematics(model, qpos)
+    m = model.body_mass
+    total = jnp.sum(m)
+    pos = jnp.sum(m[:, None] * kin.xi_pos, 0) / total
+    # J_com = sum_b m_b J_b(com_b) / M, with J_b the body-COM point Jacobians
+    ang, lin = kin.cdof[:, :3], kin.cdof[:, 3:]
+    Jp = lin[None] + jnp.cross(ang[None], kin.xi_pos[:, None, :])  # (nbody, nv, 3)
+    Jp = Jp * jnp.asarray(model.masks.body_dof, qpos.dtype)[:, :, None]
+    jac = jnp.einsum("b,bdi->id", m, Jp) / total
+    return CentreOfMass(pos, jac)
+
+
+def centroidal_momentum_matrix(model: Model, qpos: jnp.ndarray) -> jnp.ndarray:
+    """(6, nv) centroidal momentum matrix A_G: [angular momentum about the COM; linear
+    momentum] = A_G qvel (Orin & Goswami)."""
+    model = model.astype(qpos.dtype)
+    kin = forward_kinematics(model, qpos)
+    dt = qpos.dtype
+    crb = jnp.einsum("bc,cij->bij", _mask(model, "subtree", dt), body_inertias(model, kin))
+    # momentum about the origin: h_O = sum_b I_O,b cvel_b = sum_d crb(body d) cdof_d qvel_d
+    A_O = jnp.einsum("dij,dj->id", crb[jnp.asarray(model.dof_body)], kin.cdof)
+    c = jnp.sum(model.body_mass[:, None] * kin.xi_pos, 0) / jnp.sum(model.body_mass)
+    # shift the angular part to the COM: L_G = L_O - c x p
+    L = A_O[:3] - jnp.cross(c[None, :], A_O[3:].T).T
+    return jnp.concatenate([L, A_O[3:]], 0)
+
+
+# ---- loop closures ------------------------------------------------------------------
+
+
+class LoopState(NamedTuple):
+    residual: jnp.ndarray  # (nr,) stacked residuals of all loops (m)
+    jac: jnp.ndarray  # (nr, nv) their Jacobian
+
+
+def loop_closures(model: Model, qpos: jnp.ndarray) -> LoopState:
+    """Residuals and Jacobians of the model's loop closures.
+
+    connect: p1 - p2 (3 rows, MuJoCo's efc_pos order); distance: |p1 - p2| - L (1 row).
+    """
+    model = model.astype(qpos.dtype)
+    kin = forward_kinematics(model, qpos)
+    return _loops(model, kin)
+
+
+def _loops(model: Model, kin: Kinematics) -> LoopState:
+    dt = kin.cdof.dtype
+    res, jac = [], []
+    for lp in model.loops:
+        p1 = kin.x_pos[lp.body1] + kin.x_mat[lp.body1] @ jnp.asarray(lp.anchor1, dt)
+        p2 = kin.x_pos[lp.body2] + kin.x_mat[lp.body2] @ jnp.asarray(lp.anchor2, dt)
+        J = (
+            point_jacobian(model, kin, lp.body1, p1)[:3]
+            - point_jacobian(model, kin, lp.body2, p2)[:3]
+        )
+        d = p1 - p2
+        if lp.kind == "connect":
+            res.append(d)
+            jac.append(J)
+        else:
+            n = jnp.linalg.norm(d)
+            res.append((n - lp.length)[None])
+            jac.append((d / n) @ J[None])
+    if not res:
+        return LoopState(jnp.zeros(0, dt), jnp.zeros((0, model.nv), dt))
+    return LoopState(jnp.concatenate(res), jnp.concatenate(jac, 0))

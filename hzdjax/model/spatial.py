@@ -1,0 +1,106 @@
+"""Rotations and spatial (6D) algebra in MuJoCo's conventions.
+
+Notation:
+  quaternions are (w, x, y, z), unit norm; ``R(q)`` rotates body-frame vectors to world.
+  spatial motion vectors are [angular (3); linear (3)], the linear part being the velocity of
+  the body-fixed point that coincides with the world origin (Featherstone / MuJoCo cdof).
+  spatial force vectors are [torque about the origin (3); force (3)].
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def quat_mul(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
+    """Hamilton product a * b of (..., 4) quaternions."""
+    aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
+    bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
+    return jnp.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_normalize(q: jnp.ndarray) -> jnp.ndarray:
+    return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_conj(q: jnp.ndarray) -> jnp.ndarray:
+    return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
+
+
+def quat_to_mat(q: jnp.ndarray) -> jnp.ndarray:
+    """(..., 4) unit quaternion -> (..., 3, 3) rotation matrix."""
+    w, x, y, z = jnp.moveaxis(q, -1, 0)
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def axis_angle_quat(axis: jnp.ndarray, angle: jnp.ndarray) -> jnp.ndarray:
+    """Quaternion of a rotation by ``angle`` about the unit ``axis``."""
+    half = 0.5 * angle
+    return jnp.concatenate([jnp.cos(half)[..., None], axis * jnp.sin(half)[..., None]], -1)
+
+
+def quat_rotate(q: jnp.ndarray, v: jnp.ndarray) -> jnp.ndarray:
+    return quat_to_mat(q) @ v
+
+
+def quat_to_rotvec(q: jnp.ndarray) -> jnp.ndarray:
+    """Rotation vector (axis * angle) of a unit quaternion, as MuJoCo's mju_quat2Vel(dt=1)."""
+    q = jnp.where(q[..., :1] < 0, -q, q)
+    v = q[..., 1:]
+    s = jnp.linalg.norm(v, axis=-1)
+    angle = 2.0 * jnp.arctan2(s, q[..., 0])
+    safe = jnp.where(s > 1e-14, s, 1.0)
+    scale = jnp.where(s > 1e-14, angle / safe, 2.0)
+    return v * scale[..., None]
+
+
+def skew(v: jnp.ndarray) -> jnp.ndarray:
+    """[v]x such that skew(v) @ u = v x u."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    o = jnp.zeros_like(x)
+    return jnp.stack(
+        [jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2
+    )
+
+
+def cross_motion(v: jnp.ndarray, m: jnp.ndarray) -> jnp.ndarray:
+    """v x m for spatial motion vectors (..., 6): [w x mw; w x mv + v x mw]."""
+    w, lin = v[..., :3], v[..., 3:]
+    mw, mv = m[..., :3], m[..., 3:]
+    return jnp.concatenate([jnp.cross(w, mw), jnp.cross(w, mv) + jnp.cross(lin, mw)], -1)
+
+
+def cross_force(v: jnp.ndarray, f: jnp.ndarray) -> jnp.ndarray:
+    """v x* f for a motion v and a force f (..., 6): [w x ft + v x ff; w x ff]."""
+    w, lin = v[..., :3], v[..., 3:]
+    ft, ff = f[..., :3], f[..., 3:]
+    return jnp.concatenate([jnp.cross(w, ft) + jnp.cross(lin, ff), jnp.cross(w, ff)], -1)
+
+
+def spatial_inertia(mass: jnp.ndarray, com: jnp.ndarray, I_com: jnp.ndarray) -> jnp.ndarray:
+    """(..., 6, 6) inertia about the world origin of bodies with world COM ``com`` and world-
+    frame rotational inertia ``I_com`` about the COM.
+
+    I_O = [[I_c + m [c]x [c]x^T, m [c]x], [m [c]x^T, m 1]]
+    """
+    C = skew(com)
+    m = mass[..., None, None]
+    top = jnp.concatenate([I_com - m * C @ C, m * C], -1)
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=com.dtype), C.shape)
+    bot = jnp.concatenate([-m * C, m * eye], -1)
+    return jnp.concatenate([top, bot], -2)

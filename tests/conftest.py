@@ -1,0 +1,31 @@
+"""Shared fixtures: float64, a persistent compilation cache, session-scoped robots."""
+
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import hzdjax
+
+jax.config.update("jax_enable_x64", True)
+hzdjax.enable_compilation_cache(os.environ.get("HZDJAX_CACHE"))  # ~/.cache/hzdjax/jax
+
+REPO = Path(__file__).resolve().parents[1]
+REFERENCE = REPO.parent / "shared" / "reference" / "digit" / "digit-v3-fast.xml"
+
+
+@pytest.fixture(scope="session")
+def digit():
+    return hzdjax.load_robot("digit")
+
+
+@pytest.fixture(scope="session")
+def fivelink():
+    return hzdjax.load_robot("fivelink")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)

@@ -1,0 +1,119 @@
+"""JAX dynamics against MuJoCo on random states of every asset (sim and opt models)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import hzdjax.model as hm
+from hzdjax.model.check import QUANTITIES, jax_quantities, mujoco_quantities, random_states, rel_err
+
+N_STATES = 200
+REL_TOL = 1e-10  # float64 round-off on O(1..100) quantities is ~1e-14; any modelling slip is >1e-4
+FLOAT32_TOL = 1e-4  # same computations in float32
+
+
+def _models(digit, fivelink):
+    return {
+        "digit-sim": (digit.sim_mj, digit.sim),
+        "digit-opt": (mujoco.MjModel.from_xml_string(digit.opt_xml), digit.opt),
+        "fivelink": (fivelink.sim_mj, fivelink.sim),
+    }
+
+
+@pytest.fixture(scope="module")
+def comparisons(digit, fivelink):
+    out = {}
+    for name, (m, model) in _models(digit, fivelink).items():
+        qpos, qvel = random_states(m, N_STATES)
+        ref = mujoco_quantities(m, qpos, qvel)
+        ours = {k: np.asarray(v) for k, v in jax_quantities(model)(qpos, qvel).items()}
+        out[name] = (ref, ours, model, qpos, qvel)
+    return out
+
+
+@pytest.mark.parametrize("asset", ["digit-sim", "digit-opt", "fivelink"])
+@pytest.mark.parametrize("quantity", QUANTITIES)
+def test_matches_mujoco(comparisons, asset, quantity):
+    ref, ours, *_ = comparisons[asset]
+    assert rel_err(ours[quantity], ref[quantity]) <= REL_TOL
+
+
+def test_opt_model_mjcf_is_our_model(digit):
+    """The opt model written as MJCF compiles to the same tree hzdjax uses."""
+    m = mujoco.MjModel.from_xml_string(digit.opt_xml)
+    assert (m.nq, m.nv) == (digit.opt.nq, digit.opt.nv)
+    np.testing.assert_allclose(m.body_mass, np.asarray(digit.opt.body_mass), rtol=1e-12)
+    assert abs(m.body_mass.sum() - digit.sim_mj.body_mass.sum()) < 1e-9  # rod mass lumped
+
+
+def test_float32(comparisons):
+    ref, _, model, qpos, qvel = comparisons["digit-sim"]
+    f = jax.jit(jax.vmap(lambda q, v: hm.dynamics(model, q, v)[:2]))
+    M, bias = f(jnp.asarray(qpos[:8], jnp.float32), jnp.asarray(qvel[:8], jnp.float32))
+    assert M.dtype == jnp.float32
+    assert rel_err(np.asarray(M), ref["M"][:8]) < FLOAT32_TOL
+    assert rel_err(np.asarray(bias), ref["bias"][:8]) < FLOAT32_TOL
+
+
+def test_centroidal_momentum(comparisons):
+    """A_G v: linear part = total mass x COM velocity; angular part = sum of body angular
+    momenta about the COM, computed body by body from MuJoCo's cvel / cinert."""
+    ref, _, model, qpos, qvel = comparisons["fivelink"]
+    A = jax.jit(jax.vmap(lambda q: hm.centroidal_momentum_matrix(model, q)))(qpos[:20])
+    mass = model.total_mass
+    lin = np.einsum("nij,nj->ni", np.asarray(A[:, 3:]), qvel[:20])
+    np.testing.assert_allclose(lin, mass * np.einsum("nij,nj->ni", ref["com_jac"][:20], qvel[:20]),
+                               atol=1e-10)  # fmt: skip
+    ang = np.einsum("nij,nj->ni", np.asarray(A[:, :3]), qvel[:20])
+    np.testing.assert_allclose(
+        ang, _angular_momentum_mujoco(model, qpos[:20], qvel[:20]), atol=1e-9
+    )
+
+
+def _angular_momentum_mujoco(model, qpos, qvel):
+    m = mujoco.MjModel.from_xml_path(model.source)
+    d = mujoco.MjData(m)
+    out = []
+    for q, v in zip(qpos, qvel, strict=True):
+        d.qpos[:], d.qvel[:] = q, v
+        mujoco.mj_forward(m, d)
+        c = d.subtree_com[0]
+        L = np.zeros(3)
+        for b in range(1, m.nbody):
+            R = d.ximat[b].reshape(3, 3)
+            res = np.zeros(6)  # body COM velocity: [ang; lin] in world frame
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, b, res, 0)
+            w, vlin = res[:3], res[3:]
+            vcom = vlin  # mjOBJ_BODY: the velocity of the body's centre of mass
+            I = R @ np.diag(m.body_inertia[b]) @ R.T
+            L += I @ w + m.body_mass[b] * np.cross(d.xipos[b] - c, vcom)
+        out.append(L)
+    return np.stack(out)
+
+
+def test_loop_closures_match_mujoco_connect(digit, rng):
+    """connect residuals equal MuJoCo's efc_pos rows and their Jacobians its efc_J rows."""
+    m = digit.sim_mj
+    d = mujoco.MjData(m)
+    qpos, _ = random_states(m, 5, seed=3)
+    loops = jax.jit(lambda q: hm.loop_closures(digit.sim, q))
+    for q in qpos:
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        ls = loops(q)
+        rows = np.flatnonzero(d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        np.testing.assert_allclose(np.asarray(ls.residual), d.efc_pos[rows], atol=1e-12)
+        J = d.efc_J.reshape(d.nefc, m.nv)[rows]
+        np.testing.assert_allclose(np.asarray(ls.jac), J, atol=1e-12)
+
+
+def test_loop_jacobian_is_derivative(digit):
+    """Distance-loop Jacobian of the opt model equals the autodiff Jacobian of its residual."""
+    q = jnp.asarray(digit.q_nominal) + 0.05
+    ls = jax.jit(lambda q: hm.loop_closures(digit.opt, q))(q)
+    Jad = jax.jit(jax.jacfwd(lambda q: hm.loop_closures(digit.opt, q).residual))(q)
+    np.testing.assert_allclose(np.asarray(ls.jac), np.asarray(Jad), atol=1e-12)
