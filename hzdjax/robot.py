@@ -69,8 +69,8 @@ class Robot:
     base: str
     torso_site: str
     actuators: tuple[str, ...]  # actuated joint names, in sim actuator order
-    gear: np.ndarray  # (nu,) motor gear ratios (joint torque = gear * ctrl)
-    u_max: np.ndarray  # (nu,) joint-side torque limits
+    gear: np.ndarray  # (nu,) motor gear ratios of the opt actuators (torque = gear * ctrl)
+    u_max: np.ndarray  # (nu,) joint-side torque limits of the opt actuators
     B: np.ndarray  # (nv_opt, nu)
     q_lower: np.ndarray
     q_upper: np.ndarray
@@ -139,6 +139,14 @@ def _need(cfg: dict, key: str, path: Path, types, where: str = ""):
     return val
 
 
+def _list(cfg: dict, key: str, path: Path) -> list:
+    """An optional list field (absent or empty: [])."""
+    val = cfg.get(key) or []
+    if not isinstance(val, list):
+        raise RobotError(path, key, f"expected a list, got {val!r}")
+    return val
+
+
 def load_robot(name_or_path: str | Path) -> Robot:
     """Read robot.yaml (by asset name or path) and build the sim and opt models."""
     path = resolve(name_or_path)
@@ -152,6 +160,8 @@ def load_robot(name_or_path: str | Path) -> Robot:
     if unknown:
         raise RobotError(path, sorted(unknown)[0], "unknown field")
     mjcf_path = path.parent / _need(cfg, "mjcf", path, str)
+    if not mjcf_path.is_file():
+        raise RobotError(path, "mjcf", f"file not found: {mjcf_path}")
     sim_mj = hm.load_mjmodel(mjcf_path)
     sim = hm.from_mjmodel(sim_mj, source=str(mjcf_path))
     names = _Names(sim_mj, path)
@@ -160,9 +170,9 @@ def load_robot(name_or_path: str | Path) -> Robot:
         raise RobotError(path, "base", f"expected 'free' or 'planar', got {base!r}")
     _check_base(sim, base, path)
     torso_site = names.site(_need(cfg, "torso_site", path, str), "torso_site")
-    springs = [names.joint(j, f"springs[{i}]") for i, j in enumerate(cfg.get("springs") or [])]
-    locked = [names.joint(j, f"locked[{i}]") for i, j in enumerate(cfg.get("locked") or [])]
-    loops = _parse_loops(cfg.get("loops") or [], names, sim_mj, path)
+    springs = [names.joint(j, f"springs[{i}]") for i, j in enumerate(_list(cfg, "springs", path))]
+    locked = [names.joint(j, f"locked[{i}]") for i, j in enumerate(_list(cfg, "locked", path))]
+    loops = _parse_loops(_list(cfg, "loops", path), names, sim_mj, path)
     key = _need(cfg, "nominal_keyframe", path, str)
     kid = mujoco.mj_name2id(sim_mj, mujoco.mjtObj.mjOBJ_KEY, key)
     if kid < 0:
@@ -182,9 +192,12 @@ def load_robot(name_or_path: str | Path) -> Robot:
     q_nom = _opt_from_sim_qpos(sim_mj, opt_mj, qpos_nom, base)
     mirror = _mirror(cfg, names, opt_mj, base, path)
     lo, hi, vmax = _limits(cfg, opt_mj, names, path)
-    gear = np.array([sim_mj.actuator_gear[a, 0] for a in range(sim_mj.nu)])
-    u_max = np.abs(gear) * np.abs(sim_mj.actuator_ctrlrange[:, 1])
-    u_max = np.where(sim_mj.actuator_ctrllimited > 0, u_max, np.inf)
+    # the opt model's actuators (locked joints' motors dropped), in sim actuator order
+    act_ids = [a for a in range(sim_mj.nu)
+               if sim_mj.joint(int(sim_mj.actuator_trnid[a, 0])).name in actuators]  # fmt: skip
+    gear = np.array([sim_mj.actuator_gear[a, 0] for a in act_ids])
+    u_max = np.abs(gear) * np.abs(sim_mj.actuator_ctrlrange[act_ids, 1])
+    u_max = np.where(sim_mj.actuator_ctrllimited[act_ids] > 0, u_max, np.inf)
     B = np.zeros((opt_mj.nv, len(actuators)))
     for i, jn in enumerate(actuators):
         B[opt_mj.jnt_dofadr[opt_mj.joint(jn).id], i] = 1.0
@@ -572,7 +585,10 @@ def _limits(cfg, opt_mj, names: _Names, path):
     unknown = set(lim) - {"velocity"}
     if unknown:
         raise RobotError(path, f"limits.{sorted(unknown)[0]}", "unknown field")
-    for jn, val in (lim.get("velocity") or {}).items():
+    vel = lim.get("velocity") or {}
+    if not isinstance(vel, dict):
+        raise RobotError(path, "limits.velocity", f"expected a mapping, got {vel!r}")
+    for jn, val in vel.items():
         field = f"limits.velocity.{jn}"
         names.joint(jn, field)
         if not isinstance(val, (int, float)) or val <= 0:
@@ -646,7 +662,7 @@ def to_sim(robot: Robot, q: jnp.ndarray, v: jnp.ndarray):
         torso = opt.jnt_body[opt.joint_id(BASE_JOINTS[0])]
         Jb = hm.point_jacobian(opt, kin, torso, kin.x_pos[torso])
         w_local = kin.x_mat[torso].T @ (Jb[3:] @ v)
-        qpos = qpos.at[0:3].set(kin.x_pos[torso]).at[3:7].set(kin.x_quat[torso])
+        qpos = qpos.at[0:3].set(kin.x_pos[torso]).at[3:7].set(sp.mat_to_quat(kin.x_mat[torso]))
         qvel = qvel.at[0:3].set(Jb[:3] @ v).at[3:6].set(w_local)
     for qadr, dadr, rod_quat, lp, a2 in mp.rods:
         c = kin.x_pos[lp.body1] + kin.x_mat[lp.body1] @ jnp.asarray(lp.anchor1, q.dtype)

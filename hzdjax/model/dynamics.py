@@ -68,14 +68,52 @@ def bias_force(model: Model, qpos: jnp.ndarray, qvel: jnp.ndarray) -> jnp.ndarra
     return _rne(model, kin, qvel)
 
 
-def _rne(model: Model, kin: Kinematics, qvel: jnp.ndarray) -> jnp.ndarray:
+def inverse_dynamics(model: Model, qpos, qvel, qacc) -> jnp.ndarray:
+    """(nv,) generalised forces M(q) qacc + C(q, v) v + g (RNEA with accelerations, armature
+    included): MuJoCo's mj_rne(flg_acc=1) plus armature * qacc."""
+    model = model.astype(qpos.dtype)
+    kin = forward_kinematics(model, qpos)
+    return _rne(model, kin, qvel, qacc)
+
+
+def _rne(model: Model, kin: Kinematics, qvel: jnp.ndarray, qacc=None, vel=None) -> jnp.ndarray:
     dt = qvel.dtype
     I_O = body_inertias(model, kin)
-    cvel, cacc = _velocities(model, kin, qvel)
+    cvel, cacc = _velocities(model, kin, qvel) if vel is None else vel
+    if qacc is not None:
+        cacc = cacc + _mask(model, "body_dof", dt) @ (kin.cdof * qacc[:, None])
     h = jnp.einsum("bij,bj->bi", I_O, cvel)
     f = jnp.einsum("bij,bj->bi", I_O, cacc) + sp.cross_force(cvel, h)
     f_sub = _mask(model, "subtree", dt) @ f  # force transmitted by each body's joint(s)
-    return jnp.sum(kin.cdof * f_sub[jnp.asarray(model.dof_body)], -1)
+    tau = jnp.sum(kin.cdof * f_sub[jnp.asarray(model.dof_body)], -1)
+    return tau if qacc is None else tau + model.dof_armature * qacc
+
+
+class BiasMotion(NamedTuple):
+    """Body velocities and velocity-product accelerations (qacc = 0, no gravity)."""
+
+    cvel: jnp.ndarray  # (nbody, 6) spatial velocities about the origin
+    cacc: jnp.ndarray  # (nbody, 6) d/dt cvel at qacc = 0
+
+
+def bias_motion(model: Model, kin: Kinematics, qvel: jnp.ndarray) -> BiasMotion:
+    cvel, cacc = _velocities(model, kin, qvel)
+    grav = jnp.concatenate([jnp.zeros(3, qvel.dtype), -model.gravity])
+    return BiasMotion(cvel, cacc - grav)
+
+
+def point_bias_acc(bm: BiasMotion, body: int, p_w: jnp.ndarray) -> jnp.ndarray:
+    """(6,) J-dot v of a world point p fixed on ``body``: [linear; angular] acceleration at
+    qacc = 0. a_p = a_O + alpha x p + w x v_p (classical acceleration of a body point)."""
+    w, vO = bm.cvel[body, :3], bm.cvel[body, 3:]
+    al, aO = bm.cacc[body, :3], bm.cacc[body, 3:]
+    v_p = vO + jnp.cross(w, p_w)
+    return jnp.concatenate([aO + jnp.cross(al, p_w) + jnp.cross(w, v_p), al])
+
+
+def point_velocity(bm: BiasMotion, body: int, p_w: jnp.ndarray) -> jnp.ndarray:
+    w, vO = bm.cvel[body, :3], bm.cvel[body, 3:]
+    return vO + jnp.cross(w, p_w)
 
 
 class Dynamics(NamedTuple):
@@ -163,10 +201,11 @@ def loop_closures(model: Model, qpos: jnp.ndarray) -> LoopState:
     """
     model = model.astype(qpos.dtype)
     kin = forward_kinematics(model, qpos)
-    return _loops(model, kin)
+    return loops_from_kinematics(model, kin)
 
 
-def _loops(model: Model, kin: Kinematics) -> LoopState:
+def loops_from_kinematics(model: Model, kin: Kinematics) -> LoopState:
+    """Loop closures from a forward-kinematics result (model already in kin's dtype)."""
     dt = kin.cdof.dtype
     res, jac = [], []
     for lp in model.loops:
@@ -187,3 +226,23 @@ def _loops(model: Model, kin: Kinematics) -> LoopState:
     if not res:
         return LoopState(jnp.zeros(0, dt), jnp.zeros((0, model.nv), dt))
     return LoopState(jnp.concatenate(res), jnp.concatenate(jac, 0))
+
+
+def loops_bias_acc(model: Model, kin: Kinematics, bm: BiasMotion) -> jnp.ndarray:
+    """(nr,) J-dot v of the loop closures (same row order as :func:`loop_closures`)."""
+    dt = kin.cdof.dtype
+    out = []
+    for lp in model.loops:
+        p1 = kin.x_pos[lp.body1] + kin.x_mat[lp.body1] @ jnp.asarray(lp.anchor1, dt)
+        p2 = kin.x_pos[lp.body2] + kin.x_mat[lp.body2] @ jnp.asarray(lp.anchor2, dt)
+        a = point_bias_acc(bm, lp.body1, p1)[:3] - point_bias_acc(bm, lp.body2, p2)[:3]
+        if lp.kind == "connect":
+            out.append(a)
+            continue
+        # r = |d| - L:  d/dt (d^ . d_dot) = d^ . d_ddot + (|d_dot|^2 - (d^ . d_dot)^2) / |d|
+        d = p1 - p2
+        dd = point_velocity(bm, lp.body1, p1) - point_velocity(bm, lp.body2, p2)
+        n = jnp.linalg.norm(d)
+        dh = d / n
+        out.append((dh @ a + (dd @ dd - (dh @ dd) ** 2) / n)[None])
+    return jnp.concatenate(out) if out else jnp.zeros(0, dt)

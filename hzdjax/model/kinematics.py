@@ -23,101 +23,140 @@ class Kinematics(NamedTuple):
     """Result of forward kinematics (all world frame)."""
 
     x_pos: jnp.ndarray  # (nbody, 3) body origins
-    x_quat: jnp.ndarray  # (nbody, 4)
-    x_mat: jnp.ndarray  # (nbody, 3, 3)
+    x_mat: jnp.ndarray  # (nbody, 3, 3) body orientations (columns: body axes)
     xi_pos: jnp.ndarray  # (nbody, 3) centres of mass
     xi_mat: jnp.ndarray  # (nbody, 3, 3) principal inertia frames
     cdof: jnp.ndarray  # (nv, 6) motion subspaces about the world origin
 
 
 class _Nodes(NamedTuple):
-    """Static "joint nodes": each body becomes a chain of one node per joint (one node if it
-    has none), so that every node carries at most one joint. Node 0 is the world.
-    Forward kinematics then composes transforms level by level (vectorised within a level),
-    which keeps the traced program small (compile time) and short (GPU latency)."""
+    """Static "joint nodes": each body becomes a chain of one node per joint, so that every
+    node carries exactly one joint; a body without joints is a *fixed* node, welded to the
+    nearest jointed ancestor with a constant offset. Forward kinematics composes the jointed
+    nodes level by level (vectorised within a level, grouped by joint type), which keeps the
+    traced program small: short compile times, also for its second derivatives.
 
-    parent: np.ndarray  # (nn,) parent node
-    body: np.ndarray  # (nn,) body of the node
-    first: np.ndarray  # (nn,) bool: first node of its body (carries the body offset)
-    jtype: np.ndarray  # (nn,) joint type or -1
-    jnt: np.ndarray  # (nn,) joint id or -1
-    qadr: np.ndarray  # (nn,) qpos address of the joint (0 if none)
-    levels: tuple  # node ids by depth (excluding the world)
-    body_last: np.ndarray  # (nbody,) last node of each body
+    Offsets (R_off, p_off): a node's frame before its joint, in its parent node's frame.
+    """
+
+    parent: np.ndarray  # (nn,) parent node (jointed nodes; 0 = world)
+    jnt: np.ndarray  # (nn,) joint of the node
+    off_chain: tuple  # per node: bodies whose (pos, quat) compose into its offset
+    levels: tuple  # jointed node ids by depth
+    groups: dict  # joint type -> node ids of that type
+    perm: np.ndarray  # concatenated type groups -> node order
+    body_node: np.ndarray  # (nbody,) node whose frame is the body frame (-1: fixed body)
+    fixed_body: np.ndarray  # bodies welded to a node ...
+    fixed_node: np.ndarray  # ... this node (0 = world) ...
+    fixed_chain: tuple  # ... through this chain of body offsets
     dof_node: np.ndarray  # (nv,) node of each dof's joint
     dof_comp: np.ndarray  # (nv,) component of the dof within its joint
-    dof_type: np.ndarray  # (nv,)
 
 
 _NODE_CACHE: dict = {}
 
 
 def _nodes(model: Model) -> _Nodes:
-    key = (model.body_parent, model.body_jnts, model.jnt_type, model.jnt_qposadr, model.dof_jnt)
+    key = (model.body_parent, model.body_jnts, model.jnt_type, model.dof_jnt)
     if key in _NODE_CACHE:
         return _NODE_CACHE[key]
-    parent, body, first, jtype, jnt, qadr, depth = [0], [0], [False], [-1], [-1], [0], [0]
-    body_last = [0] * model.nbody
+    parent, jnt, chain, depth = [0], [-1], [()], [0]
+    body_ref = {0: (0, ())}  # body -> (node, chain of body offsets from that node)
+    body_node = np.full(model.nbody, -1)
+    body_node[0] = 0
     for b in range(1, model.nbody):
-        prev = body_last[model.body_parent[b]]
-        for k, j in enumerate(model.body_jnts[b] or (-1,)):
+        n0, ch = body_ref[model.body_parent[b]]
+        ch = ch + (b,)
+        if not model.body_jnts[b]:
+            body_ref[b] = (n0, ch)
+            continue
+        prev = n0
+        for j in model.body_jnts[b]:
+            if model.jnt_type[j] == FREE:  # absolute pose: no offset
+                ch = ()
             parent.append(prev)
-            body.append(b)
-            first.append(k == 0)
-            jtype.append(model.jnt_type[j] if j >= 0 else -1)
             jnt.append(j)
-            qadr.append(model.jnt_qposadr[j] if j >= 0 else 0)
+            chain.append(ch)
             depth.append(depth[prev] + 1)
-            prev = len(parent) - 1
-        body_last[b] = prev
-    depth = np.array(depth)
+            prev, ch = len(parent) - 1, ()
+        body_ref[b] = (prev, ())
+        body_node[b] = prev
+    depth, jnt = np.array(depth), np.array(jnt)
+    jt = np.array([model.jnt_type[j] if j >= 0 else -1 for j in jnt])
     levels = tuple(np.flatnonzero(depth == d) for d in range(1, depth.max() + 1))
-    node_of_jnt = {j: n for n, j in enumerate(jnt) if j >= 0}
-    dof_node = np.array([node_of_jnt[j] for j in model.dof_jnt], dtype=int)
-    dof_comp = np.array([d - model.jnt_dofadr[j] for d, j in enumerate(model.dof_jnt)], int)
-    dof_type = np.array([model.jnt_type[j] for j in model.dof_jnt], dtype=int)
+    groups = {t: np.flatnonzero(jt == t) for t in (HINGE, SLIDE, BALL, FREE)}
+    order = np.concatenate([np.array([0])] + [groups[t] for t in (HINGE, SLIDE, BALL, FREE)])
+    fixed = [b for b in range(1, model.nbody) if body_node[b] < 0]
+    node_of_jnt = {int(j): n for n, j in enumerate(jnt) if j >= 0}
     out = _Nodes(
-        np.array(parent), np.array(body), np.array(first), np.array(jtype), np.array(jnt),
-        np.array(qadr), levels, np.array(body_last), dof_node, dof_comp, dof_type,
+        parent=np.array(parent), jnt=jnt, off_chain=tuple(chain), levels=levels, groups=groups,
+        perm=np.argsort(order), body_node=body_node, fixed_body=np.array(fixed, int),
+        fixed_node=np.array([body_ref[b][0] for b in fixed], int),
+        fixed_chain=tuple(body_ref[b][1] for b in fixed),
+        dof_node=np.array([node_of_jnt[j] for j in model.dof_jnt], int),
+        dof_comp=np.array([d - model.jnt_dofadr[j] for d, j in enumerate(model.dof_jnt)], int),
     )  # fmt: skip
     _NODE_CACHE[key] = out
     return out
 
 
+def _chain_offsets(chains, R_b, p_b):
+    """(n, 3, 3), (n, 3): composition of body offsets along each chain (identity if empty).
+    Chains of one body (the common case) are a single gather."""
+    dt = R_b.dtype
+    n = len(chains)
+    R = jnp.broadcast_to(jnp.eye(3, dtype=dt), (n, 3, 3))
+    p = jnp.zeros((n, 3), dt)
+    one = [i for i, c in enumerate(chains) if len(c) == 1]
+    if one:
+        b = np.array([chains[i][0] for i in one])
+        R, p = R.at[np.array(one)].set(R_b[b]), p.at[np.array(one)].set(p_b[b])
+    for i, c in enumerate(chains):
+        if len(c) > 1:
+            Ri, pi = R_b[c[0]], p_b[c[0]]
+            for b in c[1:]:
+                Ri, pi = Ri @ R_b[b], pi + Ri @ p_b[b]
+            R, p = R.at[i].set(Ri), p.at[i].set(pi)
+    return R, p
+
+
+def _rodrigues(axis, angle):
+    """(n, 3, 3) rotations by ``angle`` (n,) about unit ``axis`` (n, 3)."""
+    K = sp.skew(axis)
+    s, c = jnp.sin(angle)[:, None, None], jnp.cos(angle)[:, None, None]
+    return jnp.eye(3, dtype=axis.dtype) + s * K + (1 - c) * (K @ K)
+
+
 def _local_transforms(model: Model, nd: _Nodes, qpos):
-    """Each node's transform relative to its parent node: body offset then joint motion."""
+    """Each jointed node's joint motion (R_loc, p_loc), by type group, in node order."""
     dt = qpos.dtype
-    nn = len(nd.parent)
-    j = np.maximum(nd.jnt, 0)
-    t = nd.jtype
-    has_j = (nd.jnt >= 0)[:, None]
-    jpos = jnp.where(has_j, model.jnt_pos[j], 0.0)
-    axis = jnp.where(has_j, model.jnt_axis[j], jnp.array([0.0, 0, 1], dt))
-    off_pos = jnp.where((nd.first & (t != FREE))[:, None], model.body_pos[nd.body], 0.0)
-    ident = jnp.array([1.0, 0, 0, 0], dt)
-    off_quat = jnp.where((nd.first & (t != FREE))[:, None], model.body_quat[nd.body], ident)
-    off_quat = off_quat.at[0].set(ident)
-    off_pos = off_pos.at[0].set(0.0)
-    scalar = qpos[nd.qadr] - model.qpos0[nd.qadr]  # hinge angle / slide displacement
-    qoff = np.where(t == FREE, 3, 0)[:, None] + np.arange(4)[None]
-    quat_q = sp.quat_normalize(
-        jnp.where(
-            (t == FREE)[:, None] | (t == BALL)[:, None],
-            qpos[np.minimum(nd.qadr[:, None] + qoff, len(qpos) - 1)],
-            ident,
-        )  # fmt: skip
-    )
-    q_loc = jnp.where((t == HINGE)[:, None], sp.axis_angle_quat(axis, scalar), quat_q)
-    q_loc = jnp.where((t == SLIDE)[:, None] | (t < 0)[:, None], ident, q_loc)
-    p_rot = jpos - jnp.einsum("nij,nj->ni", sp.quat_to_mat(q_loc), jpos)  # rotate about anchor
-    p_loc = jnp.where((t == SLIDE)[:, None], axis * scalar[:, None], p_rot)
-    p_free = qpos[np.minimum(nd.qadr[:, None] + np.arange(3)[None], len(qpos) - 1)]
-    p_loc = jnp.where((t == FREE)[:, None], p_free, p_loc)
-    R_off = sp.quat_to_mat(off_quat)
-    local_quat = sp.quat_mul(off_quat, q_loc)
-    local_pos = off_pos + jnp.einsum("nij,nj->ni", R_off, p_loc)
-    assert local_quat.shape == (nn, 4)
-    return local_pos, local_quat, off_pos, off_quat, jpos, axis
+    Rs, ps = [jnp.eye(3, dtype=dt)[None]], [jnp.zeros((1, 3), dt)]
+    for t in (HINGE, SLIDE, BALL, FREE):
+        idx = nd.groups[t]
+        if len(idx) == 0:
+            continue
+        j = nd.jnt[idx]
+        adr = np.asarray(model.jnt_qposadr)[j]
+        jpos, axis = model.jnt_pos[j], model.jnt_axis[j]
+        if t in (HINGE, SLIDE):
+            x = qpos[adr] - model.qpos0[adr]
+            if t == HINGE:
+                R = _rodrigues(axis, x)
+                p = jpos - jnp.einsum("nij,nj->ni", R, jpos)  # rotation about the anchor
+            else:
+                R = jnp.broadcast_to(jnp.eye(3, dtype=dt), (len(idx), 3, 3))
+                p = axis * x[:, None]
+        else:
+            off = 3 if t == FREE else 0
+            quat = sp.quat_normalize(qpos[adr[:, None] + off + np.arange(4)])
+            R = sp.quat_to_mat(quat)
+            if t == FREE:
+                p = qpos[adr[:, None] + np.arange(3)]
+            else:
+                p = jpos - jnp.einsum("nij,nj->ni", R, jpos)
+        Rs.append(R)
+        ps.append(p)
+    return jnp.concatenate(Rs)[nd.perm], jnp.concatenate(ps)[nd.perm]
 
 
 def forward_kinematics(model: Model, qpos: jnp.ndarray) -> Kinematics:
@@ -125,49 +164,74 @@ def forward_kinematics(model: Model, qpos: jnp.ndarray) -> Kinematics:
     model = model.astype(qpos.dtype)
     dt = qpos.dtype
     nd = _nodes(model)
-    local_pos, local_quat, off_pos, off_quat, jpos, axis = _local_transforms(model, nd, qpos)
+    R_loc, p_loc = _local_transforms(model, nd, qpos)
+    R_b, p_b = sp.quat_to_mat(model.body_quat), model.body_pos
+    R_off, p_off = _chain_offsets(nd.off_chain, R_b, p_b)
+    R_node = R_off @ R_loc  # node frame in its parent node's frame
+    p_node = p_off + jnp.einsum("nij,nj->ni", R_off, p_loc)
     nn = len(nd.parent)
-    x_pos = jnp.zeros((nn, 3), dt)
-    x_quat = jnp.zeros((nn, 4), dt).at[0, 0].set(1.0)
+    R = jnp.zeros((nn, 3, 3), dt).at[0].set(jnp.eye(3, dtype=dt))
+    p = jnp.zeros((nn, 3), dt)
     for lv in nd.levels:  # compose down the tree, one vectorised step per depth level
         par = nd.parent[lv]
-        pq = x_quat[par]
-        x_quat = x_quat.at[lv].set(sp.quat_normalize(sp.quat_mul(pq, local_quat[lv])))
-        x_pos = x_pos.at[lv].set(
-            x_pos[par] + jnp.einsum("nij,nj->ni", sp.quat_to_mat(pq), local_pos[lv])
-        )
-    # frame of each node before its joint moves (where MuJoCo reads xanchor / xaxis)
-    R_par = sp.quat_to_mat(x_quat[nd.parent])
-    pre_pos = x_pos[nd.parent] + jnp.einsum("nij,nj->ni", R_par, off_pos)
-    R_pre = sp.quat_to_mat(sp.quat_mul(x_quat[nd.parent], off_quat))
-    anchor = pre_pos + jnp.einsum("nij,nj->ni", R_pre, jpos)
-    axis_w = jnp.einsum("nij,nj->ni", R_pre, axis)
-    b_pos, b_quat = x_pos[nd.body_last], x_quat[nd.body_last]
-    b_mat = sp.quat_to_mat(b_quat)
-    xi_pos = b_pos + jnp.einsum("bij,bj->bi", b_mat, model.body_ipos)
-    xi_mat = b_mat @ sp.quat_to_mat(model.body_iquat)
-    return Kinematics(b_pos, b_quat, b_mat, xi_pos, xi_mat, _cdof(nd, anchor, axis_w, b_pos, b_mat))
+        R = R.at[lv].set(R[par] @ R_node[lv])
+        p = p.at[lv].set(p[par] + jnp.einsum("nij,nj->ni", R[par], p_node[lv]))
+    x_mat = jnp.zeros((model.nbody, 3, 3), dt)
+    x_pos = jnp.zeros((model.nbody, 3), dt)
+    jb = np.flatnonzero(nd.body_node >= 0)
+    x_mat = x_mat.at[jb].set(R[nd.body_node[jb]])
+    x_pos = x_pos.at[jb].set(p[nd.body_node[jb]])
+    if len(nd.fixed_body):
+        Rc, pc = _chain_offsets(nd.fixed_chain, R_b, p_b)
+        Rf, pf = R[nd.fixed_node], p[nd.fixed_node]
+        x_mat = x_mat.at[nd.fixed_body].set(Rf @ Rc)
+        x_pos = x_pos.at[nd.fixed_body].set(pf + jnp.einsum("nij,nj->ni", Rf, pc))
+    xi_pos = x_pos + jnp.einsum("bij,bj->bi", x_mat, model.body_ipos)
+    xi_mat = x_mat @ sp.quat_to_mat(model.body_iquat)
+    cdof = _cdof(model, nd, R, p, R_off, p_off, x_mat)
+    return Kinematics(x_pos, x_mat, xi_pos, xi_mat, cdof)
 
 
-def _cdof(nd: _Nodes, anchor, axis_w, b_pos, b_mat) -> jnp.ndarray:
+def _cdof(model: Model, nd: _Nodes, R, p, R_off, p_off, x_mat) -> jnp.ndarray:
     """(nv, 6) motion subspaces (MuJoCo's mj_comPos, about the world origin)."""
-    dt = anchor.dtype
+    dt = R.dtype
     if len(nd.dof_node) == 0:
         return jnp.zeros((0, 6), dt)
-    n, k, t = nd.dof_node, nd.dof_comp, nd.dof_type
-    b = nd.body[n]
-    # ball / free rotations: about the body's own axes (qvel is body-local)
-    rot_k = np.where(t == FREE, np.maximum(k - 3, 0), np.minimum(k, 2))
-    body_axis = b_mat[b, :, rot_k]  # (nv, 3)
-    is_rot_body = (t == BALL) | ((t == FREE) & (k >= 3))
-    w = jnp.where(is_rot_body[:, None], body_axis, axis_w[n])
-    w = jnp.where(((t == SLIDE) | ((t == FREE) & (k < 3)))[:, None], 0.0, w)
-    piv = jnp.where((t == FREE)[:, None], b_pos[b], anchor[n])
-    lin = jnp.cross(piv, w)
-    lin = jnp.where((t == SLIDE)[:, None], axis_w[n], lin)
-    e = jnp.eye(3, dtype=dt)[np.minimum(k, 2)]
-    lin = jnp.where(((t == FREE) & (k < 3))[:, None], e, lin)
-    return jnp.concatenate([w, lin], -1)
+    rows, order = [], []
+    jt = np.asarray(model.jnt_type)[nd.jnt[nd.dof_node]]
+    for t in (HINGE, SLIDE, BALL, FREE):
+        d = np.flatnonzero(jt == t)
+        if len(d) == 0:
+            continue
+        n = nd.dof_node[d]
+        j = nd.jnt[n]
+        par = nd.parent[n]
+        if t in (HINGE, SLIDE):  # axis and anchor in the frame before the joint moves
+            R_pre = R[par] @ R_off[n]
+            axis = jnp.einsum("nij,nj->ni", R_pre, model.jnt_axis[j])
+            if t == HINGE:
+                anchor = (
+                    p[par]
+                    + jnp.einsum("nij,nj->ni", R[par], p_off[n])
+                    + jnp.einsum("nij,nj->ni", R_pre, model.jnt_pos[j])
+                )
+                rows.append(jnp.concatenate([axis, jnp.cross(anchor, axis)], -1))
+            else:
+                rows.append(jnp.concatenate([jnp.zeros_like(axis), axis], -1))
+        else:  # rotations about the body's own axes (qvel is body-local); free: + translations
+            b = np.asarray(model.jnt_body)[j]
+            k = nd.dof_comp[d]
+            rot = (k - 3) if t == FREE else k
+            axis = x_mat[b, :, np.maximum(rot, 0)]
+            piv = p[n] if t == FREE else p[n] + jnp.einsum("nij,nj->ni", R[n], model.jnt_pos[j])
+            ang = jnp.concatenate([axis, jnp.cross(piv, axis)], -1)
+            if t == FREE:
+                e = jnp.eye(3, dtype=dt)[np.minimum(k, 2)]
+                lin = jnp.concatenate([jnp.zeros_like(e), e], -1)
+                ang = jnp.where((k < 3)[:, None], lin, ang)
+            rows.append(ang)
+        order.append(d)
+    return jnp.concatenate(rows)[np.argsort(np.concatenate(order))]
 
 
 class Pose(NamedTuple):

@@ -104,3 +104,23 @@ def spatial_inertia(mass: jnp.ndarray, com: jnp.ndarray, I_com: jnp.ndarray) -> 
     eye = jnp.broadcast_to(jnp.eye(3, dtype=com.dtype), C.shape)
     bot = jnp.concatenate([-m * C, m * eye], -1)
     return jnp.concatenate([top, bot], -2)
+
+
+def mat_to_quat(R: jnp.ndarray) -> jnp.ndarray:
+    """Unit quaternion (w >= 0) of a rotation matrix (Shepperd's method, branch-free)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    cands = jnp.stack(
+        [
+            jnp.array([1 + tr, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]),
+            jnp.array([R[2, 1] - R[1, 2], 1 + R[0, 0] - R[1, 1] - R[2, 2], R[0, 1] + R[1, 0],
+                       R[0, 2] + R[2, 0]]),
+            jnp.array([R[0, 2] - R[2, 0], R[0, 1] + R[1, 0], 1 - R[0, 0] + R[1, 1] - R[2, 2],
+                       R[1, 2] + R[2, 1]]),
+            jnp.array([R[1, 0] - R[0, 1], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1],
+                       1 - R[0, 0] - R[1, 1] + R[2, 2]]),
+        ]
+    )  # fmt: skip
+    i = jnp.argmax(jnp.array([tr, R[0, 0], R[1, 1], R[2, 2]]))
+    q = cands[i]
+    q = q / jnp.linalg.norm(q)
+    return jnp.where(q[0] < 0, -q, q)

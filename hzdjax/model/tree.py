@@ -301,7 +301,8 @@ def _check_supported(m: mujoco.MjModel, source: str) -> None:
                 "free joint not at top level",
             )
     if m.ntendon:
-        raise ModelError(source, "tendon", "tendons are unsupported by hzdjax's dynamics")
+        tendon = f"tendon {name(mujoco.mjtObj.mjOBJ_TENDON, 0)!r}"
+        raise ModelError(source, tendon, "tendons are unsupported by hzdjax's dynamics")
     for a in range(m.nu):
         if m.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
             raise ModelError(

@@ -1,0 +1,130 @@
+"""Initial guesses: a generic one that needs no earlier gait, and warm starts.
+
+The generic guess is an interpolated motion: at every node, inverse kinematics (damped
+Gauss-Newton, vmapped over nodes) places the stance foot at the origin, the swing foot on a
+path from one step behind to one step ahead lifted by the clearance, and the base on a
+straight line at its nominal height and orientation, loops closed; velocities and
+accelerations come from a Bezier fit of the node values over the phase, torques and contact
+forces from the dynamics (least squares), alpha from a Bezier fit of the outputs.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import hzdjax.hzd.curves as bz
+from hzdjax import hybrid
+from hzdjax import model as hm
+from hzdjax.collocation.gait import Gait, GaitProblem
+from hzdjax.model.dynamics import loops_from_kinematics
+
+
+def _ik_residual(prob: GaitProblem, q, target):
+    """Task residuals: stance pose, swing pose, base position/orientation, loops."""
+    robot, opt = prob.robot, prob.robot.opt
+    kin = hm.forward_kinematics(opt, q)
+    s = hm.all_sites(opt, kin)
+    p_st, R_st = s.pos[prob.site_st], s.mat[prob.site_st]
+    p_sw, R_sw = s.pos[prob.site_sw], s.mat[prob.site_sw]
+    sw_target, base_xz = target[:3], target[3:]
+    r = [p_st[np.array([0, 2]) if prob.planar else np.arange(3)]]
+    r.append((p_sw - sw_target)[np.array([0, 2])] if prob.planar else p_sw - sw_target)
+    if prob.stance.type == "flat":
+        r += [hybrid.rotation_error(R_st), hybrid.rotation_error(R_sw)]
+    nb = 3 if prob.planar else 6
+    base_ref = jnp.asarray(robot.q_nominal[:nb], q.dtype)
+    # base on its line (x; y between the feet), orientation nominal; height nominal, weakly,
+    # so that long steps lower the hips instead of pulling the feet off their targets
+    if prob.planar:
+        r += [0.3 * (q[0:1] - base_xz[0:1]), 0.3 * (q[1:2] - base_ref[1:2]), q[2:3] - base_ref[2:3]]
+    else:
+        r += [0.3 * (q[0:2] - base_xz[0:2]), 0.3 * (q[2:3] - base_ref[2:3]), q[3:6] - base_ref[3:6]]
+    r.append(loops_from_kinematics(opt.astype(q.dtype), kin).residual * 10.0)
+    return jnp.concatenate(r)
+
+
+def _ik(prob: GaitProblem, target, q_init, iters: int = 40, damping: float = 1e-3):
+    q_nom = jnp.asarray(prob.robot.q_nominal)
+
+    def step(_, q):
+        r = _ik_residual(prob, q, target)
+        J = jax.jacfwd(_ik_residual, argnums=1)(prob, q, target)
+        # damped least squares with a weak pull towards the nominal joint angles
+        A = J.T @ J + damping * jnp.eye(q.shape[0])
+        rhs = J.T @ r + damping * (q - q_nom) * 0.1
+        return q - jnp.linalg.solve(A, rhs)
+
+    return jax.lax.fori_loop(0, iters, step, q_init)
+
+
+def generic_guess(prob: GaitProblem, p) -> np.ndarray:
+    """Flat initial guess for targets ``p`` (see :meth:`GaitProblem.targets`)."""
+    return np.asarray(_generic_guess_jit(prob)(jnp.asarray(p)))
+
+
+_CACHE: dict = {}
+
+
+def _generic_guess_jit(prob: GaitProblem):
+    if id(prob) not in _CACHE:
+        _CACHE[id(prob)] = (prob, jax.jit(lambda p: _generic_guess(prob, p)))
+    return _CACHE[id(prob)][1]
+
+
+def _generic_guess(prob: GaitProblem, p):
+    robot = prob.robot
+    L, speed, W, clear = p[0], p[1], p[2], p[3]
+    T = L / speed
+    tau = jnp.linspace(0.0, 1.0, prob.n_nodes)
+    side = -1.0 if prob.config.stance == "left" else 1.0
+    # swing foot from -L to +L (smooth), lifted by a sine arc; base from -L/2 to +L/2
+    s = 0.5 - 0.5 * jnp.cos(jnp.pi * tau)
+    sw_x = -L + 2 * L * s
+    sw_y = jnp.where(prob.planar, 0.0, side * W) * jnp.ones_like(tau)
+    sw_z = clear * jnp.sin(jnp.pi * tau) * 1.2
+    base_x = -0.5 * L + L * tau
+    base_y = 0.5 * side * W * jnp.ones_like(tau)
+    targets = jnp.stack([sw_x, sw_y, sw_z, base_x, base_y], 1)
+    q0 = jnp.asarray(robot.q_nominal)
+    Q = jax.vmap(lambda t: _ik(prob, t, q0))(targets)
+    # velocities and accelerations from a smooth fit of q over the phase
+    deg = min(7, prob.n_nodes - 1)
+    A = bz.basis(deg, tau)
+    coef = jnp.linalg.lstsq(A, Q)[0]  # (deg+1, n)
+    V = bz.basis_derivative(deg, tau, 1) @ coef / T
+    Acc = bz.basis_derivative(deg, tau, 2) @ coef / T**2
+    U, LC, LL = jax.vmap(lambda q, v, a: _forces(prob, q, v, a))(Q, V, Acc)
+    alpha = jnp.linalg.lstsq(bz.basis(prob.config.degree, tau), Q[:, prob.out_idx])[0].T
+    imp = hybrid.impact_map(robot, Q[-1], V[-1], prob.swing.side)
+    gait = Gait(
+        t=tau * T, q=Q, v=V, a=Acc, u=U, lam_c=LC, lam_l=LL, T=T, alpha=alpha,
+        impulse=imp.impulse,
+    )  # fmt: skip
+    return _pack_jnp(prob, gait)
+
+
+def _forces(prob: GaitProblem, q, v, a):
+    """Torques and constraint forces that best explain (q, v, a): least squares of
+    [B, J_c^T, J_l^T] [u; lam_c; lam_l] = M a + h."""
+    robot, opt = prob.robot, prob.robot.opt
+    kin = hm.forward_kinematics(opt, q)
+    tau = hm.inverse_dynamics(opt, q, v, a)
+    Jc = hm.all_sites(opt, kin).jac[prob.site_st][prob.rows_c]
+    Jl = loops_from_kinematics(opt.astype(q.dtype), kin).jac
+    Amat = jnp.concatenate([jnp.asarray(robot.B), Jc.T, Jl.T], 1)
+    sol = jnp.linalg.lstsq(Amat, tau)[0]
+    nu, nc = robot.nu, len(prob.rows_c)
+    return sol[:nu], sol[nu : nu + nc], sol[nu + nc :]
+
+
+def _pack_jnp(prob: GaitProblem, gait: Gait):
+    W = jnp.concatenate(
+        [gait.q, gait.v, gait.a, gait.u / prob.u_scale, gait.lam_c / prob.mg,
+         gait.lam_l / prob.mg], 1,
+    )  # fmt: skip
+    X, wN = W[:-1].reshape(-1), W[-1]
+    g = jnp.concatenate([jnp.atleast_1d(gait.T), jnp.ravel(gait.alpha), wN,
+                         gait.impulse / prob.robot.opt.total_mass])  # fmt: skip
+    return jnp.concatenate([X, g])

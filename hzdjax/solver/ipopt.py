@@ -1,0 +1,126 @@
+"""IPOPT backend (through cyipopt) on a :class:`~hzdjax.collocation.nlp.StageNLP`'s flat
+sparse derivatives: exact gradient, constraint Jacobian and Lagrangian Hessian from JAX.
+
+The reference for every other solver. cyipopt builds against the system IPOPT::
+
+    apt-get install coinor-libipopt-dev liblapack-dev libblas-dev pkg-config
+    pip install cyipopt          # or: pip install 'hzdjax[ipopt]'
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from hzdjax.collocation.nlp import StageNLP, flat_functions
+from hzdjax.errors import HzdError
+from hzdjax.solver.results import Solution, Status, max_violation
+
+IPOPT_INF = 2e19
+_STATUS = {0: Status.CONVERGED, 1: Status.ACCEPTABLE, 2: Status.INFEASIBLE,
+           -1: Status.MAX_ITERATIONS, -13: Status.NON_FINITE}  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class IpoptOptions:
+    tol: float = 1e-8
+    constr_viol_tol: float = 1e-8
+    max_iter: int = 1000
+    acceptable_tol: float = 1e-6
+    print_level: int = 0
+    linear_solver: str = "mumps"
+    hessian: str = "exact"  # or "limited-memory"
+    extra: tuple = ()  # (name, value) pairs passed through
+
+
+def require_cyipopt():
+    try:
+        import cyipopt
+    except ImportError:
+        raise HzdError(
+            "backend", "ipopt",
+            "cyipopt is not installed: apt-get install coinor-libipopt-dev liblapack-dev "
+            "libblas-dev pkg-config && pip install cyipopt",
+        ) from None  # fmt: skip
+    return cyipopt
+
+
+class _Callbacks:
+    def __init__(self, nlp, flat, sp, p):
+        self.flat, self.sp, self.p = flat, sp, p
+        self.iters = 0
+
+    def objective(self, z):
+        return float(self.flat.objective(jnp.asarray(z), self.p))
+
+    def gradient(self, z):
+        return np.asarray(self.flat.gradient(jnp.asarray(z), self.p))
+
+    def constraints(self, z):
+        return np.asarray(self.flat.constraints(jnp.asarray(z), self.p))
+
+    def jacobianstructure(self):
+        return self.sp.jac_rows, self.sp.jac_cols
+
+    def jacobian(self, z):
+        return np.asarray(self.flat.jacobian(jnp.asarray(z), self.p))
+
+    def hessianstructure(self):
+        return self.sp.hess_rows, self.sp.hess_cols
+
+    def hessian(self, z, y, sigma):
+        return np.asarray(self.flat.hessian(jnp.asarray(z), jnp.asarray(y), sigma, self.p))
+
+    def intermediate(self, alg_mod, iter_count, *args):
+        self.iters = iter_count
+        return True
+
+
+class IpoptSolver:
+    """Compiles the flat derivatives once per NLP; ``solve`` runs IPOPT from z0."""
+
+    def __init__(self, nlp: StageNLP, p_example, options: IpoptOptions = IpoptOptions()):
+        require_cyipopt()
+        self.nlp, self.options = nlp, options
+        self.sparsity = nlp.sparsity(jnp.asarray(p_example))
+        self.flat = flat_functions(nlp, self.sparsity)
+
+    def warmup(self, z, p):
+        """Compile every callback (so solve times exclude compilation)."""
+        z, p = jnp.asarray(z), jnp.asarray(p)
+        y = jnp.zeros(self.nlp.m)
+        for f in (self.flat.objective, self.flat.gradient, self.flat.constraints,
+                  self.flat.jacobian):  # fmt: skip
+            f(z, p)
+        self.flat.hessian(z, y, 1.0, p)
+
+    def solve(self, z0, p, options: IpoptOptions | None = None) -> Solution:
+        cyipopt = require_cyipopt()
+        o = options or self.options
+        p = jnp.asarray(p)
+        zl, zu, cl, cu = self.nlp.bounds()
+        cb = _Callbacks(self.nlp, self.flat, self.sparsity, p)
+        prob = cyipopt.Problem(
+            n=self.nlp.n, m=self.nlp.m, problem_obj=cb,
+            lb=np.clip(zl, -IPOPT_INF, IPOPT_INF), ub=np.clip(zu, -IPOPT_INF, IPOPT_INF),
+            cl=np.clip(cl, -IPOPT_INF, IPOPT_INF), cu=np.clip(cu, -IPOPT_INF, IPOPT_INF),
+        )  # fmt: skip
+        for k, v in (("tol", o.tol), ("constr_viol_tol", o.constr_viol_tol),
+                     ("max_iter", o.max_iter), ("acceptable_tol", o.acceptable_tol),
+                     ("print_level", o.print_level), ("linear_solver", o.linear_solver),
+                     ("hessian_approximation", o.hessian), ("sb", "yes"), *o.extra):  # fmt: skip
+            prob.add_option(k, v)
+        t0 = time.perf_counter()
+        z, info = prob.solve(np.asarray(z0, dtype=float))
+        dt = time.perf_counter() - t0
+        status = _STATUS.get(int(info["status"]), Status.FAILED)
+        if not np.all(np.isfinite(z)):
+            status = Status.NON_FINITE
+        viol = max_violation(info["g"], cl, cu, z, zl, zu)
+        msg = info["status_msg"]
+        msg = msg.decode() if isinstance(msg, bytes) else str(msg)
+        return Solution(z, np.asarray(info["mult_g"]), status, msg, cb.iters,
+                        float(info["obj_val"]), viol, dt)  # fmt: skip
