@@ -3,11 +3,14 @@
 import os
 from pathlib import Path
 
-import jax
-import numpy as np
-import pytest
+# CPU tests are dominated by XLA compile time; LLVM's optimisation level 0 halves it
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
-import hzdjax
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import hzdjax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 hzdjax.enable_compilation_cache(os.environ.get("HZDJAX_CACHE"))  # ~/.cache/hzdjax/jax

@@ -31,7 +31,7 @@ class StepResult(NamedTuple):
     error: float  # max |x_end - x0|
 
 
-def make_step_fn(prob, gait, gains: OutputGains = OutputGains()):
+def make_step_fn(prob, gait, gains: OutputGains | None = None):
     """A jitted RK4 step dx/dt = f(t, x) of the closed loop in single support."""
     robot = prob.robot
     alpha = jnp.asarray(gait.alpha)
@@ -61,7 +61,7 @@ def make_step_fn(prob, gait, gains: OutputGains = OutputGains()):
     return jax.jit(rk4), jax.jit(swing_height)
 
 
-def simulate_step(prob, gait, steps: int = 4000, gains: OutputGains = OutputGains()):
+def simulate_step(prob, gait, steps: int = 4000, gains: OutputGains | None = None):
     """One step of the closed loop from the gait's initial state; returns the relabelled
     post-impact state to compare with the start (the return map x -> P(x))."""
     rk4, swing = make_step_fn(prob, gait, gains)

@@ -61,8 +61,9 @@ def forward_constrained(ct: Constrained, tau_in: jnp.ndarray):
 
 
 def output_control(robot, out_idx, stance_site, rows, alpha, T, q, v, t,
-                   gains: OutputGains = OutputGains()):  # fmt: skip
+                   gains: OutputGains | None = None):  # fmt: skip
     """Joint torques u (nu,) of the feedback-linearising output controller at time t."""
+    gains = gains or OutputGains()
     ct = constrained_terms(robot, stance_site, rows, q, v)
     B = jnp.asarray(robot.B, q.dtype)
     a0, _ = forward_constrained(ct, jnp.zeros_like(v))

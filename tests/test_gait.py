@@ -1,0 +1,172 @@
+"""The gait problem on the five-link walker: invariants, derivatives, IPOPT, closed loop."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import hzdjax.hzd.curves as bz
+from hzdjax import hybrid
+from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess
+
+N_INTERVALS = 12  # HS error ~ h^4: the closed loop returns within ~7e-5 (1e-4 needed)
+FEAS_TOL = 1e-8  # IPOPT constraint violation target (issue: <= 1e-8 for the five-link)
+RETURN_TOL = 1e-4  # closed-loop state after one step vs the gait's initial state
+FD_TOL = 1e-5  # finite-difference agreement (central differences, step 1e-5)
+
+cyipopt = pytest.importorskip("cyipopt")
+
+
+@pytest.fixture(scope="module")
+def prob(fivelink):
+    return GaitProblem(fivelink, GaitConfig(n_intervals=N_INTERVALS))
+
+
+@pytest.fixture(scope="module")
+def targets(prob):
+    return prob.targets(0.4, 0.8)
+
+
+@pytest.fixture(scope="module")
+def solver(prob, targets):
+    from hzdjax.solver.ipopt import IpoptSolver
+
+    return IpoptSolver(prob.nlp, targets)
+
+
+@pytest.fixture(scope="module")
+def solution(prob, targets, solver):
+    z0 = generic_guess(prob, targets)
+    return solver.solve(z0, targets)
+
+
+# ---- Bezier ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("degree", [3, 5, 7])
+def test_bezier_endpoints_and_derivatives(degree, rng):
+    alpha = jnp.asarray(rng.normal(size=(3, degree + 1)))
+    np.testing.assert_allclose(bz.bezier(alpha, 0.0), alpha[:, 0], atol=1e-14)
+    np.testing.assert_allclose(bz.bezier(alpha, 1.0), alpha[:, -1], atol=1e-14)
+    np.testing.assert_allclose(
+        bz.bezier(alpha, 0.0, 1), degree * (alpha[:, 1] - alpha[:, 0]), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        bz.bezier(alpha, 1.0, 1), degree * (alpha[:, -1] - alpha[:, -2]), atol=1e-12
+    )
+    for s in (0.1, 0.5, 0.83):
+        d1 = jax.jacfwd(lambda s: bz.bezier(alpha, s))(s)
+        d2 = jax.jacfwd(jax.jacfwd(lambda s: bz.bezier(alpha, s)))(s)
+        np.testing.assert_allclose(bz.bezier(alpha, s, 1), d1, atol=1e-12)
+        np.testing.assert_allclose(bz.bezier(alpha, s, 2), d2, atol=1e-10)
+    # a Bezier fit of a polynomial of the same degree is exact
+    s = np.linspace(0, 1, 20)
+    vals = np.asarray(bz.bezier(alpha, s)).T
+    np.testing.assert_allclose(bz.fit(s, vals, degree), alpha, atol=1e-10)
+
+
+# ---- hybrid invariants ------------------------------------------------------------------
+
+
+def test_relabel_twice_is_identity(fivelink, digit, rng):
+    for robot in (fivelink, digit):
+        x = jnp.asarray(rng.normal(size=robot.opt.nv))
+        np.testing.assert_allclose(hybrid.relabel(robot, hybrid.relabel(robot, x)), x, atol=0)
+
+
+def test_impact_invariants(prob, solution):
+    """J v+ = 0 after impact and the normal impulse is non-negative, at the gait's touchdown."""
+    g = prob.unpack(solution.z)
+    imp = jax.jit(lambda q, v: hybrid.impact_map(prob.robot, q, v, "right"))(g.q[-1], g.v[-1])
+    assert np.abs(np.asarray(imp.J @ imp.v_plus)).max() < 1e-12
+    assert float(imp.impulse[1]) > 0.0  # planar point foot rows: (x, z)
+    # the impact map agrees with the NLP's impulse and relabelled start velocity
+    np.testing.assert_allclose(imp.impulse, g.impulse, atol=1e-6)
+    np.testing.assert_allclose(prob.robot.mirror @ imp.v_plus, g.v[0], atol=1e-6)
+
+
+# ---- derivatives ------------------------------------------------------------------------
+
+
+def test_check_grads_node_and_interval(prob, targets, rng):
+    w = jnp.asarray(generic_guess(prob, targets)[: prob.lay.size])
+    node = jax.jit(lambda w: prob._node(w, targets)[0])
+    check_grads(node, (w,), order=2, modes=("fwd", "rev"))
+    nw = prob.per_stage * prob.lay.size + prob.lay.size + 1 + prob.n_alpha
+    ws = jnp.asarray(rng.uniform(-0.5, 0.5, nw)).at[-prob.n_alpha - 1].set(0.6)
+    d = jnp.asarray(prob.nlp.stage_data[1])
+    interval = jax.jit(lambda w: prob._interval(w, targets, d)[1])
+    check_grads(interval, (ws,), order=2, modes=("fwd", "rev"))
+
+
+def test_structured_blocks_equal_generic(prob, targets, rng):
+    """The structure-aware derivative blocks equal plain JAX differentiation of the stage
+    and boundary functions (a small problem, to keep compilation short)."""
+    small = GaitProblem(prob.robot, GaitConfig(n_intervals=3))
+    generic = dataclasses.replace(small.nlp, blocks_fn=None)
+    z = jnp.asarray(rng.uniform(-0.5, 0.5, small.nlp.n))
+    y = jnp.asarray(rng.normal(size=small.nlp.m))
+    a = small.nlp.blocks_jit(z, y, 0.7, targets, hessian=True)
+    b = generic.blocks_jit(z, y, 0.7, targets, hessian=True)
+    for name in ("Jc", "gf", "H", "Jb", "gF", "Hb"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-11, err_msg=name)
+
+
+def test_hessian_matches_finite_differences(prob, targets, solver, rng):
+    """Flat sparse Lagrangian Hessian (IPOPT's input) against central differences of the
+    Lagrangian gradient along random directions."""
+    nlp, sp = prob.nlp, solver.sparsity
+    z = jnp.asarray(generic_guess(prob, targets))
+    y = jnp.asarray(rng.normal(size=nlp.m))
+    vals = solver.flat.hessian(z, y, 1.0, targets)
+    H = np.zeros((nlp.n, nlp.n))
+    H[sp.hess_rows, sp.hess_cols] = vals
+    H = H + np.tril(H, -1).T
+    grad_L = jax.jit(jax.grad(lambda z: nlp.lagrangian(z, y, 1.0, targets)))
+    eps = 1e-5
+    for _ in range(3):
+        d = jnp.asarray(rng.normal(size=nlp.n))
+        fd = (grad_L(z + eps * d) - grad_L(z - eps * d)) / (2 * eps)
+        np.testing.assert_allclose(H @ np.asarray(d), fd, atol=FD_TOL * max(1, np.abs(fd).max()))
+    # and the sparse Jacobian against the dense autodiff Jacobian
+    J = np.zeros((nlp.m, nlp.n))
+    J[sp.jac_rows, sp.jac_cols] = solver.flat.jacobian(z, targets)
+    J_ad = np.asarray(jax.jit(jax.jacfwd(nlp.constraints))(z, targets))
+    np.testing.assert_allclose(J, J_ad, atol=1e-10)
+
+
+# ---- IPOPT and the closed loop ----------------------------------------------------------
+
+
+def test_ipopt_finds_periodic_gait(prob, solution):
+    from hzdjax.solver import Status
+
+    assert solution.status in (Status.CONVERGED, Status.ACCEPTABLE), solution.message
+    assert solution.max_violation <= FEAS_TOL
+    g = prob.unpack(solution.z)
+    assert abs(g.T - 0.5) < 1e-9  # step length / speed
+    assert np.all(np.abs(g.u) <= prob.robot.u_max + 1e-6)
+
+
+def test_closed_loop_returns_to_initial_state(prob, solution):
+    from hzdjax.hybrid.simulate import simulate_step
+
+    res = simulate_step(prob, prob.unpack(solution.z), steps=3000)
+    assert res.error <= RETURN_TOL, res.error
+
+
+def test_infeasible_target_reported(prob, solver):
+    """A 2 m step for 0.8 m legs: IPOPT's infeasibility, not a crash or a false success."""
+    from hzdjax.solver import Status
+    from hzdjax.solver.ipopt import IpoptOptions
+
+    p = prob.targets(2.0, 1.0)
+    sol = solver.solve(generic_guess(prob, p), p, IpoptOptions(max_iter=500))
+    assert sol.status not in (Status.CONVERGED, Status.ACCEPTABLE)
+    assert sol.status == Status.INFEASIBLE, sol.message
+    assert sol.max_violation > 1e-3
