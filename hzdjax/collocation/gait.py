@@ -141,7 +141,21 @@ class GaitProblem:
         self.site_st = opt.site_id(self.stance.site)
         self.site_sw = opt.site_id(self.swing.site)
         self.planar = robot.base == "planar"
+        self.loop_rows0 = self._stance_loop_rows()
         self.nlp = self._build_nlp()
+
+    def _stance_loop_rows(self) -> np.ndarray:
+        """Rows of the loop residual that belong to the stance leg (closed at the first node;
+        closing the swing leg's too would repeat them: the stance leg's loops, integrated over
+        the step and relabelled, are the swing leg's at the next step's start)."""
+        opt, rows, r = self.robot.opt, [], 0
+        for lp in opt.loops:
+            n = 3 if lp.kind == "connect" else 1
+            names = (lp.name, opt.body_names[lp.body1], opt.body_names[lp.body2])
+            if any(nm.startswith(self.config.stance) for nm in names):
+                rows += list(range(r, r + n))
+            r += n
+        return np.array(rows if rows else range(r), dtype=int)
 
     # ---- targets ----------------------------------------------------------------------
     def targets(self, step_length, speed, step_width=None, clearance=None) -> jnp.ndarray:
@@ -265,6 +279,8 @@ class GaitProblem:
         M = self.config.degree
         # start: stance foot pinned at the origin (horizontally), loops closed, on the manifold
         pin = s0.pos[self.site_st][:1] if self.planar else s0.pos[self.site_st][:2]
+        # the stance leg's loops; the swing leg's follow by integration and periodicity
+        loops0 = loops0.residual[self.loop_rows0]
         y0 = q0[self.out_idx] - alpha[:, 0]
         dy0 = T * v0[self.out_idx] - M * (alpha[:, 1] - alpha[:, 0])
         vc_N = T**2 * aN[self.out_idx] - bz.bezier(alpha, 1.0, 2)
@@ -290,7 +306,7 @@ class GaitProblem:
         )
         keep = np.setdiff1d(np.arange(lay.n), hybrid.horizontal_base(robot))
         period = (q0 - S @ qN)[keep]
-        rest = jnp.concatenate([pin, loops0.residual, y0, dy0, vc_N, *guard, imp, period,
+        rest = jnp.concatenate([pin, loops0, y0, dy0, vc_N, *guard, imp, period,
                                 (T * speed - L)[None]])  # fmt: skip
         imp_cone = hybrid.wrench_cone(Lam[: len(self.rows_sw)], self.swing, self.mu)
         return rest, imp_cone
