@@ -22,6 +22,7 @@ from hzdjax.model.kinematics import Kinematics, forward_kinematics, point_jacobi
 from hzdjax.model.tree import BALL, FREE, HINGE, SLIDE, Model
 
 
+@sp.full_precision
 def body_inertias(model: Model, kin: Kinematics) -> jnp.ndarray:
     """(nbody, 6, 6) spatial inertia of each body about the world origin."""
     I_com = kin.xi_mat @ (model.body_inertia[:, :, None] * jnp.swapaxes(kin.xi_mat, -1, -2))
@@ -39,6 +40,7 @@ def mass_matrix(model: Model, qpos: jnp.ndarray) -> jnp.ndarray:
     return _crba(model, kin)
 
 
+@sp.full_precision
 def _crba(model: Model, kin: Kinematics) -> jnp.ndarray:
     dt = kin.cdof.dtype
     crb = jnp.einsum("bc,cij->bij", _mask(model, "subtree", dt), body_inertias(model, kin))
@@ -49,6 +51,7 @@ def _crba(model: Model, kin: Kinematics) -> jnp.ndarray:
     return M + jnp.diag(model.dof_armature)
 
 
+@sp.full_precision
 def _velocities(model: Model, kin: Kinematics, qvel: jnp.ndarray):
     """Body velocities cvel (nbody, 6) and velocity-product accelerations cacc (nbody, 6)."""
     dt = qvel.dtype
@@ -76,6 +79,7 @@ def inverse_dynamics(model: Model, qpos, qvel, qacc) -> jnp.ndarray:
     return _rne(model, kin, qvel, qacc)
 
 
+@sp.full_precision
 def _rne(model: Model, kin: Kinematics, qvel: jnp.ndarray, qacc=None, vel=None) -> jnp.ndarray:
     dt = qvel.dtype
     I_O = body_inertias(model, kin)
@@ -156,6 +160,7 @@ class CentreOfMass(NamedTuple):
     jac: jnp.ndarray  # (3, nv) its Jacobian
 
 
+@sp.full_precision
 def com(model: Model, qpos: jnp.ndarray) -> CentreOfMass:
     """Whole-body centre of mass and its Jacobian (MuJoCo's subtree_com[0], mj_jacSubtreeCom)."""
     model = model.astype(qpos.dtype)
@@ -171,6 +176,7 @@ def com(model: Model, qpos: jnp.ndarray) -> CentreOfMass:
     return CentreOfMass(pos, jac)
 
 
+@sp.full_precision
 def centroidal_momentum_matrix(model: Model, qpos: jnp.ndarray) -> jnp.ndarray:
     """(6, nv) centroidal momentum matrix A_G: [angular momentum about the COM; linear
     momentum] = A_G qvel (Orin & Goswami)."""
@@ -204,6 +210,7 @@ def loop_closures(model: Model, qpos: jnp.ndarray) -> LoopState:
     return loops_from_kinematics(model, kin)
 
 
+@sp.full_precision
 def loops_from_kinematics(model: Model, kin: Kinematics) -> LoopState:
     """Loop closures from a forward-kinematics result (model already in kin's dtype)."""
     dt = kin.cdof.dtype
@@ -228,6 +235,7 @@ def loops_from_kinematics(model: Model, kin: Kinematics) -> LoopState:
     return LoopState(jnp.concatenate(res), jnp.concatenate(jac, 0))
 
 
+@sp.full_precision
 def loops_bias_acc(model: Model, kin: Kinematics, bm: BiasMotion) -> jnp.ndarray:
     """(nr,) J-dot v of the loop closures (same row order as :func:`loop_closures`)."""
     dt = kin.cdof.dtype

@@ -159,6 +159,7 @@ def _local_transforms(model: Model, nd: _Nodes, qpos):
     return jnp.concatenate(Rs)[nd.perm], jnp.concatenate(ps)[nd.perm]
 
 
+@sp.full_precision
 def forward_kinematics(model: Model, qpos: jnp.ndarray) -> Kinematics:
     """Body poses and motion subspaces for one configuration ``qpos`` (nq,)."""
     model = model.astype(qpos.dtype)
@@ -258,6 +259,7 @@ def body_pose(model: Model, qpos: jnp.ndarray, name: str | int) -> Pose:
     return Pose(kin.x_pos[b], kin.x_mat[b])
 
 
+@sp.full_precision
 def point_jacobian(model: Model, kin: Kinematics, body: int, point_w: jnp.ndarray) -> jnp.ndarray:
     """(6, nv) Jacobian [jacp; jacr] of the world point ``point_w`` fixed on ``body``.
 
@@ -275,6 +277,7 @@ class Sites(NamedTuple):
     jac: jnp.ndarray  # (nsite, 6, nv) world-frame Jacobians [jacp; jacr]
 
 
+@sp.full_precision
 def all_sites(model: Model, kin: Kinematics) -> Sites:
     """Poses and Jacobians of every site from one forward-kinematics result."""
     model = model.astype(kin.cdof.dtype)

@@ -9,7 +9,22 @@ Notation:
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
+
+
+def full_precision(f):
+    """Trace ``f`` with full-precision matrix products: on GPUs JAX's default lets float32
+    products use TF32 (10-bit mantissa), which costs the dynamics three digits."""
+
+    @functools.wraps(f)
+    def wrapped(*args, **kwargs):
+        with jax.default_matmul_precision("highest"):
+            return f(*args, **kwargs)
+
+    return wrapped
 
 
 def quat_mul(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
