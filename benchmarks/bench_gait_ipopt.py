@@ -72,6 +72,20 @@ def margins(prob, gait) -> dict:
     }
 
 
+def _options(items) -> tuple:
+    out = []
+    for it in items:
+        k, _, v = it.partition("=")
+        for conv in (int, float):
+            try:
+                v = conv(v)
+                break
+            except ValueError:
+                continue
+        out.append((k, v))
+    return tuple(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--robot", default="digit")
@@ -81,6 +95,13 @@ def main(argv=None) -> int:
     ap.add_argument("--tol", type=float, default=1e-8)
     ap.add_argument("--max-iter", type=int, default=1000)
     ap.add_argument("--print-level", type=int, default=0)
+    ap.add_argument(
+        "--ipopt-option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="extra IPOPT option (repeatable), e.g. mu_strategy=adaptive",
+    )
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     hzdjax.enable_compilation_cache()
@@ -92,7 +113,8 @@ def main(argv=None) -> int:
     t_guess = time.perf_counter() - t0
     solver = IpoptSolver(prob.nlp, p, IpoptOptions(tol=args.tol, constr_viol_tol=args.tol,
                                                    max_iter=args.max_iter,
-                                                   print_level=args.print_level))  # fmt: skip
+                                                   print_level=args.print_level,
+                                                   extra=_options(args.ipopt_option)))  # fmt: skip
     t1 = time.perf_counter()
     solver.warmup(z0, p)
     t_compile = time.perf_counter() - t1

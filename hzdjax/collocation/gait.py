@@ -526,16 +526,16 @@ class GaitProblem:
             impulse=Lam * self.robot.opt.total_mass,
         )  # fmt: skip
 
-    def pack(self, gait: Gait) -> np.ndarray:
-        """Inverse of :meth:`unpack`."""
-        W = np.concatenate(
+    def pack(self, gait: Gait) -> jnp.ndarray:
+        """Inverse of :meth:`unpack` (jit-able: a warm start from another gait's arrays)."""
+        W = jnp.concatenate(
             [gait.q, gait.v, gait.a, gait.u / self.u_scale, gait.lam_c / self.mg,
              gait.lam_l / self.mg], 1,
         )  # fmt: skip
         X, wN = W[:-1].reshape(-1), W[-1]
-        g = np.concatenate([[gait.T], np.ravel(gait.alpha), wN,
-                            gait.impulse / self.robot.opt.total_mass])  # fmt: skip
-        return np.concatenate([X, g])
+        g = jnp.concatenate([jnp.atleast_1d(gait.T), jnp.ravel(gait.alpha), wN,
+                             gait.impulse / self.robot.opt.total_mass])  # fmt: skip
+        return jnp.concatenate([X, g])
 
     def size_report(self, sparsity=None) -> dict:
         out = {

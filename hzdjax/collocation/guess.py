@@ -102,7 +102,7 @@ def _generic_guess(prob: GaitProblem, p):
         t=tau * T, q=Q, v=V, a=Acc, u=U, lam_c=LC, lam_l=LL, T=T, alpha=alpha,
         impulse=imp.impulse,
     )  # fmt: skip
-    return _pack_jnp(prob, gait)
+    return prob.pack(gait)
 
 
 def _forces(prob: GaitProblem, q, v, a):
@@ -117,14 +117,3 @@ def _forces(prob: GaitProblem, q, v, a):
     sol = jnp.linalg.lstsq(Amat, tau)[0]
     nu, nc = robot.nu, len(prob.rows_c)
     return sol[:nu], sol[nu : nu + nc], sol[nu + nc :]
-
-
-def _pack_jnp(prob: GaitProblem, gait: Gait):
-    W = jnp.concatenate(
-        [gait.q, gait.v, gait.a, gait.u / prob.u_scale, gait.lam_c / prob.mg,
-         gait.lam_l / prob.mg], 1,
-    )  # fmt: skip
-    X, wN = W[:-1].reshape(-1), W[-1]
-    g = jnp.concatenate([jnp.atleast_1d(gait.T), jnp.ravel(gait.alpha), wN,
-                         gait.impulse / prob.robot.opt.total_mass])  # fmt: skip
-    return jnp.concatenate([X, g])
