@@ -430,7 +430,8 @@ def _weld_joint(spec, m: mujoco.MjModel, jname: str, value: float) -> None:
     j = m.joint(jname)
     t = int(j.type[0])
     if t not in (HINGE, SLIDE):
-        raise RobotError(m_src(m), f"joint {jname!r}", "only hinge/slide joints can be locked")
+        raise RobotError("robot.yaml", f"springs/locked: {jname!r}",
+                         "only hinge/slide joints can be locked")  # fmt: skip
     b = int(j.bodyid[0])
     sb = spec.body(m.body(b).name)
     delta = value - float(m.qpos0[j.qposadr[0]])
@@ -444,10 +445,6 @@ def _weld_joint(spec, m: mujoco.MjModel, jname: str, value: float) -> None:
     else:
         sb.pos = (np.array(sb.pos) + R @ axis * delta).tolist()
     spec.delete(spec.joint(jname))
-
-
-def m_src(m) -> str:
-    return "<sim model>"
 
 
 def _lump_rod(spec, m: mujoco.MjModel, eq: str, rod: str) -> None:

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from hzdjax.model import spatial as sp
 from hzdjax.model.kinematics import Kinematics, forward_kinematics, point_jacobian
-from hzdjax.model.tree import BALL, FREE, HINGE, SLIDE, Model
+from hzdjax.model.tree import FREE, HINGE, SLIDE, Model
 
 
 @sp.full_precision
@@ -150,9 +150,6 @@ def passive_force(model: Model, qpos: jnp.ndarray, qvel: jnp.ndarray) -> jnp.nda
         parts += lin + [-k * dq]
     spring = jnp.concatenate(parts) if parts else jnp.zeros(0, qpos.dtype)
     return spring - model.dof_damping * qvel
-
-
-assert BALL  # (BALL handled with FREE's rotational part above)
 
 
 class CentreOfMass(NamedTuple):
