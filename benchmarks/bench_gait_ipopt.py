@@ -57,6 +57,16 @@ def mujoco_residual(prob, gait) -> float:
     return worst
 
 
+def loop_residual(prob, gait) -> float:
+    """Largest loop-closure residual (m) over the nodes (0 without loops)."""
+    opt = prob.robot.opt
+    if not opt.loops:
+        return 0.0
+    f = jax.jit(jax.vmap(lambda q: loops_from_kinematics(opt, hm.forward_kinematics(opt, q))
+                         .residual))  # fmt: skip
+    return float(np.abs(np.asarray(f(jnp.asarray(gait.q)))).max())
+
+
 def margins(prob, gait) -> dict:
     r = prob.robot
     cone = np.asarray(jax.vmap(lambda l: hybrid.wrench_cone(l, prob.stance, prob.mu))(
@@ -129,6 +139,7 @@ def main(argv=None) -> int:
         "compile_time_s": t_compile, "guess_time_s": t_guess, "objective": sol.objective,
         "max_violation": sol.max_violation, "T": gait.T,
         "mujoco_dynamics_residual_Nm": mujoco_residual(prob, gait),
+        "loop_residual_m": loop_residual(prob, gait),
         **margins(prob, gait),
         "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__,
                      "python": platform.python_version()},

@@ -116,6 +116,13 @@ class StageNLP:
         _, C = self._stage_all(X, g, p)
         return C, self.bnd_fn(X[0], g, p)[1]
 
+    def evaluate(self, z, p):
+        """(objective, flat constraints) in one pass over the stages."""
+        X, g = self.split(z)
+        f, C = self._stage_all(X, g, p)
+        F, b = self.bnd_fn(X[0], g, p)
+        return jnp.sum(f) + F, jnp.concatenate([C.reshape(-1), b])
+
     def gradient(self, z, p) -> jnp.ndarray:
         return jax.grad(self.objective)(z, p)
 

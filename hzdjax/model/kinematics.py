@@ -175,7 +175,7 @@ def forward_kinematics(model: Model, qpos: jnp.ndarray) -> Kinematics:
     p = jnp.zeros((nn, 3), dt)
     for lv in nd.levels:  # compose down the tree, one vectorised step per depth level
         par = nd.parent[lv]
-        R = R.at[lv].set(R[par] @ R_node[lv])
+        R = R.at[lv].set(sp.mat3mul(R[par], R_node[lv]))
         p = p.at[lv].set(p[par] + jnp.einsum("nij,nj->ni", R[par], p_node[lv]))
     x_mat = jnp.zeros((model.nbody, 3, 3), dt)
     x_pos = jnp.zeros((model.nbody, 3), dt)

@@ -27,6 +27,13 @@ def full_precision(f):
     return wrapped
 
 
+def mat3mul(A: jnp.ndarray, B: jnp.ndarray) -> jnp.ndarray:
+    """(..., 3, 3) @ (..., 3, 3) as elementwise products and sums: no dot instruction (exact
+    on every backend, and clear of an XLA CPU algebraic-simplifier crash that batched 3x3
+    dots under nested vmaps and Hessians trigger in jax 0.10)."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
 def quat_mul(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
     """Hamilton product a * b of (..., 4) quaternions."""
     aw, ax, ay, az = jnp.moveaxis(a, -1, 0)

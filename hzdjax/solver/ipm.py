@@ -1,0 +1,495 @@
+"""A primal-dual interior-point method in pure JAX for a StageNLP, batched with vmap.
+
+The algorithm follows IPOPT's (Waechter & Biegler 2006) in its main lines, so that the two
+reach the same local solutions from the same start:
+
+- inequality rows get slacks s (cl <= s <= cu), variable and slack bounds a log barrier
+  with the monotone (Fiacco-McCormick) decrease of mu;
+- the Newton step solves the KKT system through the NLP's stage structure
+  (:mod:`hzdjax.solver.kkt`: block-tridiagonal plus arrowhead, linear in the stages), with
+  one step of iterative refinement;
+- inertia correction without inertia (Chiang & Zavala 2016): the step is accepted when the
+  Hessian has positive curvature along its tangential component, else dw grows;
+- fraction-to-boundary rule, a filter line search on (infeasibility, barrier objective)
+  with the switching condition and Armijo rule;
+- gradient-based scaling of the objective and the constraint rows at the start point;
+- exact Lagrangian Hessian from JAX; float64.
+
+Contract (optimistix style): an immutable :class:`IpmOptions`, ``init`` / ``step`` /
+``terminated``, one driver (``solve_one``) owning the ``while_loop``, statuses from
+:class:`~hzdjax.solver.results.Status` per problem. ``IpmSolver.solve_batch`` vmaps the
+driver over targets and initial guesses, in chunks; a point that hits a NaN ends with
+``non_finite`` and leaves the others untouched. Differences from IPOPT: no restoration
+phase (a run of failed line searches ends the point as infeasible or failed), no second-order
+correction, multipliers start at zero.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hzdjax.collocation.nlp import StageBlocks, StageNLP
+from hzdjax.solver import kkt
+from hzdjax.solver.results import Solution, Status, max_violation
+
+RUNNING = -1
+
+
+@dataclasses.dataclass(frozen=True)
+class IpmOptions:
+    tol: float = 1e-8  # scaled optimality error (IPOPT's tol)
+    constr_viol_tol: float = 1e-8  # unscaled constraint violation
+    max_iter: int = 500
+    mu_init: float = 0.1
+    mu_min: float | None = None  # default tol / 10
+    kappa_eps: float = 10.0
+    kappa_mu: float = 0.2
+    theta_mu: float = 1.5
+    tau_min: float = 0.99
+    bound_push: float = 1e-2
+    bound_frac: float = 1e-2
+    max_gradient: float = 100.0  # gradient-based scaling target
+    delta_c: float = 1e-10  # regularisation of equality rows
+    delta_w0: float = 1e-4
+    delta_w_max: float = 1e40
+    max_corrections: int = 14
+    curvature: float = 1e-8  # tangential curvature test
+    max_backtracks: int = 25
+    max_ls_failures: int = 10
+    refine: int = 1
+    filter_size: int = 64
+    kappa_sigma: float = 1e10
+
+
+class Problem(NamedTuple):
+    """Static data of one problem family (shared by a batch): bounds, masks, scales."""
+
+    zl: jnp.ndarray
+    zu: jnp.ndarray
+    sl: jnp.ndarray  # scaled row bounds
+    su: jnp.ndarray
+    eq: jnp.ndarray  # (m,) bool: equality rows
+    free: jnp.ndarray  # (m,) bool: rows without finite bounds
+    hzl: jnp.ndarray
+    hzu: jnp.ndarray
+    hsl: jnp.ndarray
+    hsu: jnp.ndarray
+
+
+class IpmState(NamedTuple):
+    z: jnp.ndarray
+    s: jnp.ndarray
+    y: jnp.ndarray  # multipliers of the scaled rows
+    zL: jnp.ndarray
+    zU: jnp.ndarray
+    vL: jnp.ndarray
+    vU: jnp.ndarray
+    f: jnp.ndarray  # scaled objective at z
+    c: jnp.ndarray  # scaled constraints at z
+    sf: jnp.ndarray  # objective scale
+    sr: jnp.ndarray  # (m,) row scales (0 on free rows)
+    mu: jnp.ndarray
+    filt: jnp.ndarray  # (F, 2) filter entries (theta, phi); inf where empty
+    n_filt: jnp.ndarray
+    theta_max: jnp.ndarray
+    theta_min: jnp.ndarray
+    dw_last: jnp.ndarray
+    it: jnp.ndarray
+    ls_fail: jnp.ndarray
+    status: jnp.ndarray
+    err: jnp.ndarray  # last optimality error (mu = 0)
+
+
+# ---- problem data ---------------------------------------------------------------------
+def problem_data(nlp: StageNLP) -> tuple[Problem, np.ndarray, np.ndarray]:
+    """Bounds and row classes (numpy cl, cu are returned for the unscaled violation)."""
+    zl, zu, cl, cu = nlp.bounds()
+    eq = np.isfinite(cl) & (cl == cu)
+    hsl, hsu = np.isfinite(cl) & ~eq, np.isfinite(cu) & ~eq
+    free = ~eq & ~hsl & ~hsu
+    P = Problem(
+        jnp.asarray(zl), jnp.asarray(zu), jnp.asarray(cl), jnp.asarray(cu),
+        jnp.asarray(eq), jnp.asarray(free), jnp.asarray(np.isfinite(zl)),
+        jnp.asarray(np.isfinite(zu)), jnp.asarray(hsl), jnp.asarray(hsu),
+    )  # fmt: skip
+    return P, cl, cu
+
+
+def _scaled_blocks(nlp: StageNLP, z, y, sf, sr, p) -> StageBlocks:
+    """Derivative blocks of the scaled problem (objective sf f, rows sr c)."""
+    blk = nlp.stage_blocks(z, y * sr, sf, p, hessian=True)
+    K, ncs = nlp.K, nlp.ncs
+    srs, srb = sr[: K * ncs].reshape(K, ncs), sr[K * ncs :]
+    return StageBlocks(blk.Jc * srs[:, :, None], blk.gf * sf, blk.H, blk.Jb * srb[:, None],
+                       blk.gF * sf, blk.Hb)  # fmt: skip
+
+
+def _where(m, a, b=0.0):
+    return jnp.where(m, a, b)
+
+
+def _gaps(P: Problem, z, s):
+    """Distances to the finite bounds (1 where a bound is absent)."""
+    return (_where(P.hzl, z - P.zl, 1.0), _where(P.hzu, P.zu - z, 1.0),
+            _where(P.hsl, s - P.sl, 1.0), _where(P.hsu, P.su - s, 1.0))  # fmt: skip
+
+
+def _barrier(P: Problem, f, z, s, mu):
+    gl, gu, hl, hu = _gaps(P, z, s)
+    logs = (_where(P.hzl, jnp.log(gl)).sum() + _where(P.hzu, jnp.log(gu)).sum()
+            + _where(P.hsl, jnp.log(hl)).sum() + _where(P.hsu, jnp.log(hu)).sum())  # fmt: skip
+    return f - mu * logs
+
+
+def _theta(P: Problem, c, s):
+    return jnp.sum(jnp.abs(_where(P.free, 0.0, c - s)))
+
+
+# ---- init -----------------------------------------------------------------------------
+def _push(x, lo, hi, hl, hu, push, frac):
+    """IPOPT's bound push: move x inside [lo, hi] by a margin."""
+    lo_f, hi_f = jnp.where(hl, lo, 0.0), jnp.where(hu, hi, 0.0)
+    pl = jnp.minimum(push * jnp.maximum(1.0, jnp.abs(lo_f)), frac * (hi_f - lo_f))
+    pu = jnp.minimum(push * jnp.maximum(1.0, jnp.abs(hi_f)), frac * (hi_f - lo_f))
+    pl = jnp.where(hu, pl, push * jnp.maximum(1.0, jnp.abs(lo_f)))
+    pu = jnp.where(hl, pu, push * jnp.maximum(1.0, jnp.abs(hi_f)))
+    x = jnp.where(hl, jnp.maximum(x, lo_f + pl), x)
+    x = jnp.where(hu, jnp.minimum(x, hi_f - pu), x)
+    both = hl & hu & (lo_f + pl > hi_f - pu)
+    return jnp.where(both, 0.5 * (lo_f + hi_f), x)
+
+
+def init(nlp: StageNLP, P: Problem, z0, p, o: IpmOptions) -> IpmState:
+    z = _push(z0, P.zl, P.zu, P.hzl, P.hzu, o.bound_push, o.bound_frac)
+    m = nlp.m
+    blk = nlp.stage_blocks(z, jnp.zeros(m), 1.0, p, hessian=False)
+    grad = kkt.gradient(nlp, blk)
+    row_max = jnp.concatenate([jnp.abs(blk.Jc).max(2).reshape(-1), jnp.abs(blk.Jb).max(1)])
+    sr = jnp.minimum(1.0, o.max_gradient / jnp.maximum(row_max, 1e-300))
+    sr = _where(P.free, 0.0, sr)
+    sf = jnp.minimum(1.0, o.max_gradient / jnp.maximum(jnp.abs(grad).max(), 1e-300))
+    f, c = nlp.evaluate(z, p)
+    f, c = f * sf, c * sr
+    P = _scale_rows(P, sr)
+    s = _push(c, P.sl, P.su, P.hsl, P.hsu, o.bound_push, o.bound_frac)
+    s = jnp.where(P.eq, P.sl, jnp.where(P.free, c, s))
+    th = _theta(P, c, s)
+    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(z))
+    ones = lambda mask: _where(mask, 1.0)  # noqa: E731
+    F = o.filter_size
+    return IpmState(
+        z=z, s=s, y=jnp.zeros(m), zL=ones(P.hzl), zU=ones(P.hzu), vL=ones(P.hsl),
+        vU=ones(P.hsu), f=f, c=c, sf=sf, sr=sr, mu=jnp.asarray(o.mu_init),
+        filt=jnp.full((F, 2), jnp.inf), n_filt=jnp.asarray(0),
+        theta_max=1e4 * jnp.maximum(1.0, th), theta_min=1e-4 * jnp.maximum(1.0, th),
+        dw_last=jnp.asarray(0.0), it=jnp.asarray(0), ls_fail=jnp.asarray(0),
+        status=jnp.where(finite, RUNNING, int(Status.NON_FINITE)), err=jnp.asarray(jnp.inf),
+    )  # fmt: skip
+
+
+def _scale_rows(P: Problem, sr) -> Problem:
+    """Row bounds of the scaled problem (free rows: both infinite)."""
+    sl = jnp.where(P.free, -jnp.inf, P.sl * jnp.where(P.free, 1.0, sr))
+    su = jnp.where(P.free, jnp.inf, P.su * jnp.where(P.free, 1.0, sr))
+    return P._replace(sl=sl, su=su)
+
+
+# ---- one iteration ----------------------------------------------------------------------
+class _Residuals(NamedTuple):
+    grad: jnp.ndarray
+    r_d: jnp.ndarray
+    r_s: jnp.ndarray
+    r_p: jnp.ndarray
+
+
+def _residuals(nlp, P, st: IpmState, blk) -> _Residuals:
+    grad = kkt.gradient(nlp, blk)
+    r_d = grad + kkt.jacT_vec(nlp, blk, st.y) - st.zL + st.zU
+    ineq = ~P.eq & ~P.free
+    r_s = _where(ineq, -st.y - st.vL + st.vU)
+    r_p = _where(P.free, 0.0, st.c - st.s)
+    return _Residuals(grad, r_d, r_s, r_p)
+
+
+def _error(P, st: IpmState, res: _Residuals, mu):
+    """IPOPT's scaled optimality error E_mu."""
+    gl, gu, hl, hu = _gaps(P, st.z, st.s)
+    n, m = st.z.shape[0], st.y.shape[0]
+    s_max = 100.0
+    bnd = jnp.abs(st.zL).sum() + jnp.abs(st.zU).sum() + jnp.abs(st.vL).sum() + jnp.abs(st.vU).sum()
+    s_d = jnp.maximum(s_max, (jnp.abs(st.y).sum() + bnd) / (n + m)) / s_max
+    s_c = jnp.maximum(s_max, bnd / (n + m)) / s_max
+    dual = jnp.maximum(jnp.abs(res.r_d).max(), jnp.abs(res.r_s).max(initial=0.0))
+    compl = jnp.concatenate([
+        _where(P.hzl, st.zL * gl - mu), _where(P.hzu, st.zU * gu - mu),
+        _where(P.hsl, st.vL * hl - mu), _where(P.hsu, st.vU * hu - mu),
+    ])  # fmt: skip
+    return jnp.maximum(jnp.maximum(dual / s_d, jnp.abs(res.r_p).max()),
+                       jnp.abs(compl).max() / s_c)  # fmt: skip
+
+
+class _Direction(NamedTuple):
+    dz: jnp.ndarray
+    ds: jnp.ndarray
+    dy: jnp.ndarray
+    dw: jnp.ndarray
+    ok: jnp.ndarray
+
+
+def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions) -> _Direction:
+    gl, gu, hl, hu = _gaps(P, st.z, st.s)
+    ineq = ~P.eq & ~P.free
+    Sz = st.zL / gl + st.zU / gu
+    Ss = _where(ineq, st.vL / hl + st.vU / hu)
+    Dinv = jnp.where(ineq, 1.0 / jnp.maximum(Ss, 1e-300), 0.0)
+    D = jnp.where(P.eq, o.delta_c, jnp.where(P.free, 1.0, Dinv))
+    rd_hat = (res.grad + kkt.jacT_vec(nlp, blk, st.y) - _where(P.hzl, mu / gl)
+              + _where(P.hzu, mu / gu))  # fmt: skip
+    rs_hat = _where(ineq, -st.y - _where(P.hsl, mu / hl) + _where(P.hsu, mu / hu))
+    ry = jnp.where(P.free, st.y, -res.r_p - rs_hat * Dinv)
+    rhs = jnp.concatenate([-rd_hat, ry])
+    rhs_n = jnp.concatenate([jnp.zeros_like(rd_hat), ry])
+    n = nlp.n
+
+    def attempt(dw):
+        zd = Sz + dw
+        fac = kkt.factor(nlp, kkt.assemble(nlp, blk, zd, D))
+        u = kkt.solve(nlp, fac, rhs)
+        for _ in range(o.refine):
+            u = u + kkt.solve(nlp, fac, rhs - kkt.matvec(nlp, blk, zd, D, u))
+        un = kkt.solve(nlp, fac, rhs_n)
+        t = u[:n] - un[:n]
+        Jt = kkt.jac_vec(nlp, blk, t)
+        curv = t @ (kkt.hess_vec(nlp, blk, t) + zd * t) + jnp.sum(Ss * Jt**2)
+        good = curv >= o.curvature * (t @ t)
+        return u, good & jnp.all(jnp.isfinite(u))
+
+    def cond(c):
+        _, ok, k, _ = c
+        return ~ok & (k <= o.max_corrections)
+
+    def body(c):  # k = 0: no regularisation; then IPOPT's dw schedule
+        _, _, k, dw = c
+        first = jnp.where(st.dw_last == 0.0, o.delta_w0, jnp.maximum(1e-20, st.dw_last / 3))
+        grow = jnp.where(st.dw_last == 0.0, 100.0, 8.0)
+        dw = jnp.where(k == 0, 0.0, jnp.where(k == 1, first, dw * grow))
+        u, ok = attempt(dw)
+        return u, ok, k + 1, dw
+
+    u0 = jnp.zeros(n + nlp.m, rhs.dtype)
+    u, ok, _, dw = jax.lax.while_loop(cond, body, (u0, jnp.asarray(False), 0, jnp.asarray(0.0)))
+    dz, dy = u[:n], u[n:]
+    ds = _where(ineq, kkt.jac_vec(nlp, blk, dz) + res.r_p)
+    return _Direction(dz, ds, dy, dw, ok & (dw <= o.delta_w_max))
+
+
+def _max_step(x, dx, has, tau):
+    """Largest a in (0, 1] with x + a dx >= (1 - tau) x on the masked entries (x > 0)."""
+    ratio = jnp.where(has & (dx < 0), -tau * x / jnp.where(dx < 0, dx, -1.0), jnp.inf)
+    return jnp.minimum(1.0, ratio.min(initial=jnp.inf))
+
+
+def step(nlp, P, p, st: IpmState, o: IpmOptions) -> IpmState:
+    blk = _scaled_blocks(nlp, st.z, st.y, st.sf, st.sr, p)
+    res = _residuals(nlp, P, st, blk)
+    err0 = _error(P, st, res, 0.0)
+    viol = _unscaled_violation(P, st)
+    converged = (err0 <= o.tol) & (viol <= o.constr_viol_tol)
+    finite = jnp.isfinite(err0)
+    # barrier update (monotone), possibly several times
+    mu_min = o.mu_min if o.mu_min is not None else o.tol / 10
+
+    def dec(_, mu):
+        small = _error(P, st, res, mu) <= o.kappa_eps * mu
+        new = jnp.maximum(mu_min, jnp.minimum(o.kappa_mu * mu, mu**o.theta_mu))
+        return jnp.where(small & (mu > mu_min), new, mu)
+
+    mu = jax.lax.fori_loop(0, 4, dec, st.mu)
+    reset = mu < st.mu
+    filt = jnp.where(reset, jnp.inf, st.filt)
+    n_filt = jnp.where(reset, 0, st.n_filt)
+    d = _direction(nlp, P, st, blk, res, mu, o)
+    new = _line_search(nlp, P, p, st._replace(mu=mu, filt=filt, n_filt=n_filt), d, res, o)
+    status = jnp.where(
+        converged, int(Status.CONVERGED),
+        jnp.where(~finite, int(Status.NON_FINITE),
+                  jnp.where(st.it >= o.max_iter, int(Status.MAX_ITERATIONS), RUNNING)),
+    )  # fmt: skip
+    status = jnp.where((status == RUNNING) & ~d.ok, int(Status.FAILED), status)
+    status = jnp.where((status == RUNNING) & (new.ls_fail >= o.max_ls_failures),
+                       jnp.where(viol > 1e3 * o.constr_viol_tol, int(Status.INFEASIBLE),
+                                 int(Status.FAILED)), status)  # fmt: skip
+    stop = status != RUNNING
+    out = jax.tree_util.tree_map(lambda a, b: jnp.where(stop, a, b), st, new)
+    return out._replace(status=status, err=err0, it=jnp.where(stop, st.it, new.it))
+
+
+def _unscaled_violation(P: Problem, st: IpmState):
+    c = jnp.where(st.sr > 0, st.c / jnp.where(st.sr > 0, st.sr, 1.0), 0.0)
+    lo = jnp.where(P.free, -jnp.inf, P.sl / jnp.where(st.sr > 0, st.sr, 1.0))
+    hi = jnp.where(P.free, jnp.inf, P.su / jnp.where(st.sr > 0, st.sr, 1.0))
+    v = jnp.maximum(jnp.maximum(lo - c, c - hi), 0.0)
+    return jnp.max(_where(P.free, 0.0, v))
+
+
+def _line_search(nlp, P, p, st: IpmState, d: _Direction, res, o: IpmOptions) -> IpmState:
+    mu = st.mu
+    tau = jnp.maximum(o.tau_min, 1.0 - mu)
+    gl, gu, hl, hu = _gaps(P, st.z, st.s)
+    a_p = jnp.minimum(
+        jnp.minimum(_max_step(gl, d.dz, P.hzl, tau), _max_step(gu, -d.dz, P.hzu, tau)),
+        jnp.minimum(_max_step(hl, d.ds, P.hsl, tau), _max_step(hu, -d.ds, P.hsu, tau)),
+    )
+    dzL = _where(P.hzl, mu / gl - st.zL - st.zL / gl * d.dz)
+    dzU = _where(P.hzu, mu / gu - st.zU + st.zU / gu * d.dz)
+    dvL = _where(P.hsl, mu / hl - st.vL - st.vL / hl * d.ds)
+    dvU = _where(P.hsu, mu / hu - st.vU + st.vU / hu * d.ds)
+    a_d = jnp.minimum(
+        jnp.minimum(_max_step(st.zL, dzL, P.hzl, tau), _max_step(st.zU, dzU, P.hzu, tau)),
+        jnp.minimum(_max_step(st.vL, dvL, P.hsl, tau), _max_step(st.vU, dvU, P.hsu, tau)),
+    )
+    theta = _theta(P, st.c, st.s)
+    phi = _barrier(P, st.f, st.z, st.s, mu)
+    dphi = (res.grad - _where(P.hzl, mu / gl) + _where(P.hzu, mu / gu)) @ d.dz + (
+        -_where(P.hsl, mu / hl) + _where(P.hsu, mu / hu)
+    ) @ d.ds
+    g_th, g_ph, eta, s_phi, s_th = 1e-5, 1e-8, 1e-8, 2.3, 1.1
+
+    def trial(a):
+        z = st.z + a * d.dz
+        f, c = nlp.evaluate(z, p)
+        f, c = f * st.sf, c * st.sr
+        s = jnp.where(P.free, c, st.s + a * d.ds)
+        th = _theta(P, c, s)
+        ph = _barrier(P, f, z, s, mu)
+        ok_num = jnp.isfinite(th) & jnp.isfinite(ph)
+        switching = (theta <= st.theta_min) & (dphi < 0) & (
+            a * (-dphi) ** s_phi > theta**s_th
+        )  # fmt: skip
+        armijo = ph <= phi + eta * a * dphi
+        sufficient = (th <= (1 - g_th) * theta) | (ph <= phi - g_ph * theta)
+        in_filter = jnp.all((th < st.filt[:, 0]) | (ph < st.filt[:, 1]))
+        ftype = switching & armijo
+        ok = ok_num & (th <= st.theta_max) & in_filter & jnp.where(switching, armijo, sufficient)
+        return ok, ftype, (z, s, f, c)
+
+    def cond(c):
+        ok, _, j, _, _ = c
+        return ~ok & (j < o.max_backtracks)
+
+    def body(c):
+        _, _, j, a, _ = c
+        a = jnp.where(j == 0, a_p, 0.5 * a)
+        ok, ftype, pt = trial(a)
+        return ok, ftype, j + 1, a, pt
+
+    pt0 = (st.z, st.s, st.f, st.c)
+    no = jnp.asarray(False)
+    ok, ftype, _, a, (z, s, f, c) = jax.lax.while_loop(cond, body, (no, no, 0, a_p, pt0))
+    # augment the filter after h-type steps
+    add = ok & ~ftype
+    entry = jnp.stack([(1 - g_th) * theta, phi - g_ph * theta])
+    filt = jnp.where(add, st.filt.at[st.n_filt % st.filt.shape[0]].set(entry), st.filt)
+    n_filt = st.n_filt + add.astype(st.n_filt.dtype)
+    # a failed line search takes the shortest trial step and forgets the filter
+    filt = jnp.where(ok, filt, jnp.inf)
+    n_filt = jnp.where(ok, n_filt, 0)
+    zL = st.zL + a_d * dzL
+    zU = st.zU + a_d * dzU
+    vL = st.vL + a_d * dvL
+    vU = st.vU + a_d * dvU
+    # keep the bound multipliers near the central path (IPOPT's kappa_sigma safeguard)
+    ngl, ngu, nhl, nhu = _gaps(P, z, s)
+    ks = o.kappa_sigma
+
+    def safe(v, gap, has):
+        return _where(has, jnp.clip(v, mu / (ks * gap), ks * mu / gap))
+
+    return st._replace(
+        z=z, s=s, y=st.y + a * d.dy, zL=safe(zL, ngl, P.hzl), zU=safe(zU, ngu, P.hzu),
+        vL=safe(vL, nhl, P.hsl), vU=safe(vU, nhu, P.hsu), f=f, c=c, filt=filt, n_filt=n_filt,
+        dw_last=jnp.where(d.dw > 0, d.dw, st.dw_last), it=st.it + 1,
+        ls_fail=jnp.where(ok, 0, st.ls_fail + 1),
+    )  # fmt: skip
+
+
+# ---- driver -------------------------------------------------------------------------
+def solve_one(nlp: StageNLP, P: Problem, z0, p, o: IpmOptions) -> IpmState:
+    st = init(nlp, P, z0, p, o)
+    Ps = _scale_rows(P, st.sr)
+    return jax.lax.while_loop(lambda s: s.status == RUNNING, lambda s: step(nlp, Ps, p, s, o), st)
+
+
+class IpmSolver:
+    """Batched solves of one NLP family; compiled once per (options, chunk size)."""
+
+    def __init__(self, nlp: StageNLP, p_example=None, options: IpmOptions = IpmOptions()):
+        self.nlp, self.options = nlp, options
+        self.P, self.cl, self.cu = problem_data(nlp)
+        self._fns = {}
+
+    def _fn(self, o: IpmOptions):
+        f = self._fns.get(o)
+        if f is None:
+            one = lambda z0, p: solve_one(self.nlp, self.P, z0, p, o)  # noqa: E731
+            f = jax.jit(jax.vmap(one))
+            self._fns[o] = f
+        return f
+
+    def solve_states(self, Z0, P, options: IpmOptions | None = None) -> IpmState:
+        return self._fn(options or self.options)(jnp.asarray(Z0), jnp.asarray(P))
+
+    def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None):
+        """Solve every (z0, p) pair; returns a list of :class:`Solution` (solve_time is the
+        chunk's wall time divided by its size)."""
+        Z0, P = np.asarray(Z0, float), np.asarray(P, float)
+        B = Z0.shape[0]
+        chunk = chunk or B
+        out = []
+        for i in range(0, B, chunk):
+            z, p = Z0[i : i + chunk], P[i : i + chunk]
+            nb = z.shape[0]
+            if nb < chunk:  # pad to the compiled size; padded results are dropped
+                z = np.concatenate([z, np.repeat(z[-1:], chunk - nb, 0)])
+                p = np.concatenate([p, np.repeat(p[-1:], chunk - nb, 0)])
+            t0 = time.perf_counter()
+            st = jax.block_until_ready(self.solve_states(z, p, options))
+            dt = (time.perf_counter() - t0) / nb
+            out += self.solutions(st, dt)[:nb]
+        return out
+
+    def solve(self, z0, p, options: IpmOptions | None = None) -> Solution:
+        return self.solve_batch(np.asarray(z0)[None], np.asarray(p)[None], options)[0]
+
+    def solutions(self, st: IpmState, dt: float = float("nan")) -> list[Solution]:
+        st = jax.tree_util.tree_map(np.asarray, st)
+        zl, zu = np.asarray(self.P.zl), np.asarray(self.P.zu)
+        out = []
+        for b in range(st.z.shape[0]):
+            sr = st.sr[b]
+            c = np.where(sr > 0, st.c[b] / np.where(sr > 0, sr, 1.0), 0.0)
+            cl = np.where(np.asarray(self.P.free), -np.inf, self.cl)
+            cu = np.where(np.asarray(self.P.free), np.inf, self.cu)
+            status = Status(int(st.status[b])) if st.status[b] >= 0 else Status.FAILED
+            out.append(Solution(
+                z=st.z[b], y=st.y[b] * sr / st.sf[b], status=status, message=_MESSAGES[status],
+                iterations=int(st.it[b]), objective=float(st.f[b] / st.sf[b]),
+                max_violation=max_violation(c, cl, cu, st.z[b], zl, zu), solve_time=dt,
+            ))  # fmt: skip
+        return out
+
+
+_MESSAGES = {
+    Status.CONVERGED: "optimal solution found",
+    Status.ACCEPTABLE: "solved to acceptable level",
+    Status.INFEASIBLE: "converged to a point of local infeasibility (line search failures)",
+    Status.MAX_ITERATIONS: "maximum number of iterations exceeded",
+    Status.NON_FINITE: "a NaN or Inf appeared in the problem functions",
+    Status.FAILED: "search direction or line search failed",
+}

@@ -1,0 +1,199 @@
+"""The interior-point KKT system on a StageNLP's stage structure: assembly, block
+factorisation, solves, and the matrix-vector products the solver needs. No dense matrix of
+the whole problem is ever formed; time and memory grow linearly with the number of stages.
+
+Notation:
+  stage k's argument w_k = [x_k (nx), l_k (nlink), theta (ntheta)] (see StageNLP);
+  boundary argument wb = [x_0 (nx), g (ng)];
+  the KKT matrix, unknowns u = [dz, dy]::
+
+      [ W + Sigma + dw I    J^T ] [dz]   [r_z]
+      [ J                   -D  ] [dy] = [r_y]
+
+  ordered in blocks B_k = [x_k, y_k] (size nb = nx + ncs, k = 0 .. K-1) and a final block
+  G = [g, y_b] (size nG = ng + ncb). B_k couples to B_{k+1} only through the link columns
+  x_{k+1}[:nlink] (C_k, (nb, nlink)) and to G through theta, the final link and the boundary
+  (E_k, (nb, nG)): block tridiagonal plus an arrowhead. Elimination runs k = 0 .. K-1
+  (Schur complements S_k = A_kk - fill, LU with partial pivoting per block), then G.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+
+from hzdjax.collocation.nlp import StageBlocks, StageNLP
+
+
+class Blocks(NamedTuple):
+    """The assembled KKT in stage blocks (see module notation)."""
+
+    A: jnp.ndarray  # (K, nb, nb) diagonal blocks
+    C: jnp.ndarray  # (K, nb, nlink) coupling to the next stage's link columns (last: 0)
+    E: jnp.ndarray  # (K, nb, nG) coupling to the final block
+    G: jnp.ndarray  # (nG, nG)
+
+
+class Factor(NamedTuple):
+    lu: jnp.ndarray  # (K, nb, nb) LU of the Schur pivots S_k
+    piv: jnp.ndarray  # (K, nb)
+    C: jnp.ndarray  # (K, nb, nlink)
+    E: jnp.ndarray  # (K, nb, nG) E_k with the fill of earlier eliminations
+    G_lu: jnp.ndarray  # (nG, nG) LU of the final Schur complement
+    G_piv: jnp.ndarray
+
+
+# ---- flat <-> stage views -------------------------------------------------------------
+def stage_args(nlp: StageNLP, z: jnp.ndarray):
+    """Flat z -> (Wst (K, nw) stage arguments, wb (nx + ng,) boundary argument)."""
+    X, g = nlp.split(z)
+    L = nlp.links(X, g)
+    theta = jnp.broadcast_to(g[: nlp.ntheta], (nlp.K, nlp.ntheta))
+    return jnp.concatenate([X, L, theta], 1), jnp.concatenate([X[0], g])
+
+
+def scatter(nlp: StageNLP, V: jnp.ndarray, vb: jnp.ndarray) -> jnp.ndarray:
+    """Adjoint of :func:`stage_args`: sum stage-argument vectors V (K, nw) and a boundary
+    vector vb (nx + ng,) into a flat (n,) vector."""
+    nx, nl, K = nlp.nx, nlp.nlink, nlp.K
+    X = V[:, :nx]
+    X = X.at[1:, :nl].add(V[:-1, nx : nx + nl])
+    X = X.at[0].add(vb[:nx])
+    g = vb[nx:]
+    g = g.at[jnp.asarray(nlp.link_g, int)].add(V[K - 1, nx : nx + nl])
+    g = g.at[: nlp.ntheta].add(V[:, nx + nl :].sum(0))
+    return jnp.concatenate([X.reshape(-1), g])
+
+
+def jac_vec(nlp: StageNLP, blk: StageBlocks, dz: jnp.ndarray) -> jnp.ndarray:
+    Wd, wbd = stage_args(nlp, dz)
+    return jnp.concatenate([jnp.einsum("kcw,kw->kc", blk.Jc, Wd).reshape(-1), blk.Jb @ wbd])
+
+
+def jacT_vec(nlp: StageNLP, blk: StageBlocks, y: jnp.ndarray) -> jnp.ndarray:
+    Ys, yb = y[: nlp.K * nlp.ncs].reshape(nlp.K, nlp.ncs), y[nlp.K * nlp.ncs :]
+    return scatter(nlp, jnp.einsum("kcw,kc->kw", blk.Jc, Ys), blk.Jb.T @ yb)
+
+
+def hess_vec(nlp: StageNLP, blk: StageBlocks, dz: jnp.ndarray) -> jnp.ndarray:
+    Wd, wbd = stage_args(nlp, dz)
+    return scatter(nlp, jnp.einsum("kvw,kw->kv", blk.H, Wd), blk.Hb @ wbd)
+
+
+def gradient(nlp: StageNLP, blk: StageBlocks) -> jnp.ndarray:
+    return scatter(nlp, blk.gf, blk.gF)
+
+
+# ---- assembly -----------------------------------------------------------------------
+def assemble(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Blocks:
+    """KKT blocks from the derivative blocks; dz_diag (n,) = Sigma + dw is added to the
+    primal diagonal, -dy_diag (m,) (= -D) to the dual diagonal."""
+    K, nx, nl, nt, ng, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng, nlp.ncs
+    nb = nx + ncs
+    H, Jc, Hb, Jb = blk.H, blk.Jc, blk.Hb, blk.Jb
+    ix, il, it = slice(0, nx), slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
+    link = jnp.asarray(nlp.link_g, int)
+    th = jnp.arange(nt)
+    dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
+    dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
+    # diagonal blocks
+    A = jnp.zeros((K, nb, nb), H.dtype)
+    A = A.at[:, :nx, :nx].set(H[:, ix, ix])
+    A = A.at[1:, :nl, :nl].add(H[:-1, il, il])
+    A = A.at[0, :nx, :nx].add(Hb[:nx, :nx])
+    A = A.at[:, nx:, :nx].set(Jc[:, :, ix])
+    A = A.at[:, :nx, nx:].set(jnp.swapaxes(Jc[:, :, ix], 1, 2))
+    d = jnp.concatenate([dxd, -dyd], 1)
+    A = A + jax.vmap(jnp.diag)(d)
+    # coupling to the next stage's link columns
+    C = jnp.concatenate([H[:, ix, il], Jc[:, :, il]], 1).at[K - 1].set(0.0)
+    # coupling to the final block [g, y_b]
+    E = jnp.zeros((K, nb, ng + nlp.ncb), H.dtype)
+    E = E.at[:, :nx, th].set(H[:, ix, it])
+    E = E.at[1:, :nl, th].add(H[:-1, il, it])
+    E = E.at[:, nx:, th].set(Jc[:, :, it])
+    last = E[K - 1].at[:nx, link].add(H[K - 1, ix, il]).at[nx:, link].add(Jc[K - 1, :, il])
+    E = E.at[K - 1].set(last)
+    E = E.at[0, :nx, :ng].add(Hb[:nx, nx:])
+    E = E.at[0, :nx, ng:].add(Jb[:, :nx].T)
+    # final block
+    G = jnp.zeros((ng + nlp.ncb, ng + nlp.ncb), H.dtype)
+    G = G.at[th[:, None], th[None, :]].add(H[:, it, it].sum(0))
+    G = G.at[link[:, None], link[None, :]].add(H[K - 1, il, il])
+    G = G.at[link[:, None], th[None, :]].add(H[K - 1, il, it])
+    G = G.at[th[:, None], link[None, :]].add(H[K - 1, it, il])
+    G = G.at[:ng, :ng].add(Hb[nx:, nx:])
+    G = G.at[ng:, :ng].set(Jb[:, nx:])
+    G = G.at[:ng, ng:].set(Jb[:, nx:].T)
+    G = G + jnp.diag(jnp.concatenate([dgd, -dbd]))
+    return Blocks(A, C, E, G)
+
+
+# ---- factorisation and solve ----------------------------------------------------------
+def factor(nlp: StageNLP, kb: Blocks) -> Factor:
+    nl = nlp.nlink
+
+    def body(carry, inp):
+        fill_A, fill_E, G = carry
+        A, C, E = inp
+        S = A.at[:nl, :nl].add(fill_A)
+        E = E.at[:nl].add(fill_E)
+        lu, piv = jsl.lu_factor(S)
+        X = jsl.lu_solve((lu, piv), jnp.concatenate([C, E], 1))
+        XC, XE = X[:, :nl], X[:, nl:]
+        # the next pivot's link block and coupling; the final block
+        carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE)
+        return carry, (lu, piv, E)
+
+    nG = kb.G.shape[0]
+    init = (jnp.zeros((nl, nl), kb.A.dtype), jnp.zeros((nl, nG), kb.A.dtype), kb.G)
+    (_, _, G), (lu, piv, E) = jax.lax.scan(body, init, (kb.A, kb.C, kb.E))
+    G_lu, G_piv = jsl.lu_factor(G)
+    return Factor(lu, piv, kb.C, E, G_lu, G_piv)
+
+
+def solve(nlp: StageNLP, fac: Factor, r: jnp.ndarray) -> jnp.ndarray:
+    """Solve the KKT system for a right-hand side r = [r_z (n), r_y (m)] (flat order)."""
+    K, nx, ncs, nl = nlp.K, nlp.nx, nlp.ncs, nlp.nlink
+    n = nlp.n
+    rz, ry = r[:n], r[n:]
+    R = jnp.concatenate([rz[: K * nx].reshape(K, nx), ry[: K * ncs].reshape(K, ncs)], 1)
+    rG = jnp.concatenate([rz[K * nx :], ry[K * ncs :]])
+
+    def fwd(carry, inp):
+        fill_r, rG = carry
+        lu, piv, C, E, rk = inp
+        rk = rk.at[:nl].add(fill_r)
+        xr = jsl.lu_solve((lu, piv), rk)
+        return (-C.T @ xr, rG - E.T @ xr), rk
+
+    (_, rG), Rm = jax.lax.scan(fwd, (jnp.zeros(nl, r.dtype), rG), (*fac[:4], R))
+    uG = jsl.lu_solve((fac.G_lu, fac.G_piv), rG)
+
+    def bwd(u_next_link, inp):
+        lu, piv, C, E, rk = inp
+        uk = jsl.lu_solve((lu, piv), rk - C @ u_next_link - E @ uG)
+        return uk[:nl], uk
+
+    _, U = jax.lax.scan(bwd, jnp.zeros(nl, r.dtype), (*fac[:4], Rm), reverse=True)
+    dz = jnp.concatenate([U[:, :nx].reshape(-1), uG[: nlp.ng]])
+    dy = jnp.concatenate([U[:, nx:].reshape(-1), uG[nlp.ng :]])
+    return jnp.concatenate([dz, dy])
+
+
+def matvec(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, u: jnp.ndarray) -> jnp.ndarray:
+    """The KKT matrix times u = [dz, dy], from the derivative blocks (for refinement)."""
+    dz, dy = u[: nlp.n], u[nlp.n :]
+    top = hess_vec(nlp, blk, dz) + dz_diag * dz + jacT_vec(nlp, blk, dy)
+    return jnp.concatenate([top, jac_vec(nlp, blk, dz) - dy_diag * dy])
+
+
+def dense(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> np.ndarray:
+    """The whole KKT matrix as a dense array (tests and diagnostics only)."""
+    n = nlp.n + nlp.m
+    f = jax.jit(lambda u: matvec(nlp, blk, dz_diag, dy_diag, u))
+    return np.stack([np.asarray(f(e)) for e in np.eye(n)], 1)
