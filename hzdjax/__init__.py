@@ -30,4 +30,12 @@ def enable_compilation_cache(path=None) -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-__all__ = ["__version__", "enable_compilation_cache", "load_robot"]
+def __getattr__(name):
+    if name == "GaitLibrary":  # lazily: h5py and the library module load on first use
+        from hzdjax.library import GaitLibrary
+
+        return GaitLibrary
+    raise AttributeError(f"module 'hzdjax' has no attribute {name!r}")
+
+
+__all__ = ["GaitLibrary", "__version__", "enable_compilation_cache", "load_robot"]

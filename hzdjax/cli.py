@@ -1,9 +1,13 @@
 """The ``hzdjax`` command line.
 
     hzdjax check [ROBOT] [--states N]     JAX dynamics vs MuJoCo on random states
+    hzdjax sweep CONFIG [--out DIR] [--resume] [--backend jax|ipopt] [--chunk N]
+                                          solve a grid of gaits, write the gait library
+    hzdjax info DIR                       summary of a sweep folder
 
-Exit status: 0 on success, 2 on bad input (one line naming the file, field and problem),
-1 on an internal failure.
+Exit status: 0 on success (a sweep that ran, even with infeasible points), 2 on bad input
+(one line naming the file, field and problem), 1 on an internal failure, 130 when
+interrupted (a sweep's finished chunks stay on disk: continue it with --resume).
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import traceback
 
 from hzdjax.errors import HzdError
 
@@ -61,6 +66,20 @@ def _cmd_check(args) -> int:
     return 0 if ok else 1
 
 
+def _cmd_sweep(args) -> int:
+    from hzdjax.sweep import run_sweep
+
+    run_sweep(args.config, out=args.out, resume=args.resume, backend=args.backend, chunk=args.chunk)
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from hzdjax.library import info
+
+    print(info(args.dir))
+    return 0
+
+
 def _rel(a, b) -> float:
     from hzdjax.model.check import rel_err
 
@@ -76,6 +95,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--tol", type=float, default=1e-10, help="relative tolerance")
     c.set_defaults(func=_cmd_check)
+    s = sub.add_parser("sweep", help="solve a grid of gaits and write the gait library")
+    s.add_argument("config", help="sweep config (YAML), e.g. sweeps/quickstart.yaml")
+    s.add_argument("--out", help="output folder (default: the config's output, or runs/NAME)")
+    s.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
+    s.add_argument("--backend", choices=("jax", "ipopt"), help="override solver.backend")
+    s.add_argument("--chunk", type=int, help="override chunk (gaits per chunk)")
+    s.set_defaults(func=_cmd_sweep)
+    i = sub.add_parser("info", help="summary of a sweep folder (library, status, files)")
+    i.add_argument("dir", help="sweep output folder")
+    i.set_defaults(func=_cmd_info)
     return p
 
 
@@ -90,6 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("hzdjax: interrupted", file=sys.stderr)
         return 130
+    except Exception:
+        traceback.print_exc()
+        print("hzdjax: internal error (a bug: please report it with the trace above)",
+              file=sys.stderr)  # fmt: skip
+        return 1
 
 
 if __name__ == "__main__":

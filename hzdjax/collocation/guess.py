@@ -64,6 +64,14 @@ def generic_guess(prob: GaitProblem, p) -> np.ndarray:
     return np.asarray(_generic_guess_jit(prob)(jnp.asarray(p)))
 
 
+def generic_guess_batch(prob: GaitProblem, P) -> np.ndarray:
+    """(B, n) generic guesses for a batch of targets P (B, 4), in one vmapped call."""
+    key = ("batch", id(prob))
+    if key not in _CACHE:
+        _CACHE[key] = (prob, jax.jit(jax.vmap(lambda p: _generic_guess(prob, p))))
+    return np.asarray(_CACHE[key][1](jnp.asarray(P)))
+
+
 _CACHE: dict = {}
 
 

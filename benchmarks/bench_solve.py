@@ -1,0 +1,192 @@
+"""A grid of gaits solved at once by the batched JAX interior-point solver (GPU or CPU),
+optionally against IPOPT on the same NLPs in a pool of CPU processes.
+
+    python benchmarks/bench_solve.py [--robot digit] [--steps 0.15 0.45 11]
+        [--speeds 0.3 1.0 11] [--intervals 10] [--chunk 121] [--max-iter 500]
+        [--ipopt-procs 16] [--ipopt-points 16] [--out benchmarks/results/solve-<robot>.json]
+
+Prints a table and writes JSON: wall time with and without compilation, gaits per second,
+status counts, iterations, peak device memory per gait (jax memory_stats, where the backend
+reports it), the per-iteration profile (derivative blocks vs KKT factorisation vs line-search
+evaluations, timed as separate batched kernels at a start point), and, with --ipopt-procs,
+IPOPT's time per gait on the same NLPs (one process per core; --ipopt-points of them) and
+its objective, so that the agreement can be checked where both converged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import multiprocessing as mp
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import hzdjax
+from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess_batch
+from hzdjax.solver import ipm, kkt
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def grid(args, prob):
+    L = np.linspace(*args.steps[:2], int(args.steps[2]))
+    V = np.linspace(*args.speeds[:2], int(args.speeds[2]))
+    pts = [(a, b) for a in L for b in V]
+    return pts, np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
+
+
+def _timeit(f, *a, reps=3):
+    jax.block_until_ready(f(*a))
+    t = time.perf_counter()
+    for _ in range(reps):
+        jax.block_until_ready(f(*a))
+    return (time.perf_counter() - t) / reps
+
+
+def profile(prob, Z0, P, chunk):
+    """Per-iteration kernels on one chunk, each batched: blocks (with Hessian), assembly +
+    factorisation, one KKT solve, one constraint evaluation."""
+    nlp = prob.nlp
+    Z, Pp = jnp.asarray(Z0[:chunk]), jnp.asarray(P[:chunk])
+    Y = jnp.zeros((Z.shape[0], nlp.m))
+    blocks = jax.jit(jax.vmap(lambda z, y, p: nlp.stage_blocks(z, y, 1.0, p, hessian=True)))
+    blk = blocks(Z, Y, Pp)
+    one_n, one_m = jnp.ones(nlp.n), jnp.full(nlp.m, 1e-2)
+    fac = jax.jit(jax.vmap(lambda b: kkt.factor(nlp, kkt.assemble(nlp, b, one_n, one_m))))
+    F = fac(blk)
+    sol = jax.jit(jax.vmap(lambda f: kkt.solve(nlp, f, jnp.ones(nlp.n + nlp.m))))
+    ev = jax.jit(jax.vmap(nlp.evaluate))
+    return {
+        "blocks_ms": 1e3 * _timeit(blocks, Z, Y, Pp),
+        "factor_ms": 1e3 * _timeit(fac, blk),
+        "kkt_solve_ms": 1e3 * _timeit(sol, F),
+        "evaluate_ms": 1e3 * _timeit(ev, Z, Pp),
+        "batch": int(Z.shape[0]),
+    }
+
+
+def _ipopt_worker(job):
+    robot, intervals, z0, p, max_iter, tol = job
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    import hzdjax as hz
+    from hzdjax.solver.ipopt import IpoptOptions, IpoptSolver
+
+    hz.enable_compilation_cache()
+    prob = GaitProblem(hz.load_robot(robot), GaitConfig(n_intervals=intervals))
+    s = IpoptSolver(prob.nlp, p, IpoptOptions(max_iter=max_iter, tol=tol, constr_viol_tol=tol))
+    t0 = time.perf_counter()
+    s.warmup(z0, p)
+    t_c = time.perf_counter() - t0
+    sol = s.solve(z0, p)
+    return {"status": sol.status.word, "iterations": sol.iterations, "objective": sol.objective,
+            "max_violation": sol.max_violation, "solve_time_s": sol.solve_time,
+            "compile_s": t_c}  # fmt: skip
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robot", default="digit")
+    ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
+    ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
+    ap.add_argument("--intervals", type=int, default=10)
+    ap.add_argument("--chunk", type=int, default=None)
+    ap.add_argument("--max-iter", type=int, default=500)
+    ap.add_argument("--tol", type=float, default=1e-8)
+    ap.add_argument("--ipopt-procs", type=int, default=0)
+    ap.add_argument("--ipopt-points", type=int, default=16)
+    ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--repeat", action="store_true", help="time a second, warm solve")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    hzdjax.enable_compilation_cache()
+    robot = hzdjax.load_robot(args.robot)
+    prob = GaitProblem(robot, GaitConfig(n_intervals=args.intervals))
+    pts, P = grid(args, prob)
+    B = len(pts)
+    chunk = args.chunk or B
+    t0 = time.perf_counter()
+    Z0 = generic_guess_batch(prob, P)
+    t_guess = time.perf_counter() - t0
+    opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol, constr_viol_tol=args.tol)
+    solver = ipm.IpmSolver(prob.nlp, P[0], opts)
+    t1 = time.perf_counter()
+    zc, pc = jnp.asarray(Z0[:chunk]), jnp.asarray(P[:chunk])
+    if zc.shape[0] < chunk:
+        zc = jnp.concatenate([zc, jnp.repeat(zc[-1:], chunk - zc.shape[0], 0)])
+        pc = jnp.concatenate([pc, jnp.repeat(pc[-1:], chunk - pc.shape[0], 0)])
+    solver._fn(opts).lower(zc, pc).compile()  # jit's cache is not shared with AOT: see below
+    t_compile = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    sols = solver.solve_batch(Z0, P, chunk=chunk)  # compiles again from the persistent cache
+    t_first = time.perf_counter() - t2
+    if args.repeat:
+        t2 = time.perf_counter()
+        sols = solver.solve_batch(Z0, P, chunk=chunk)
+    t_solve = time.perf_counter() - t2
+    dev = jax.devices()[0]
+    stats = dev.memory_stats() or {}
+    peak = stats.get("peak_bytes_in_use")
+    words = [s.status.word for s in sols]
+    res = {
+        "robot": robot.name, "points": B, "chunk": chunk, "nlp": prob.size_report(),
+        "device": str(dev.device_kind), "platform": dev.platform,
+        "compile_s": t_compile, "wall_first_call_s": t_first, "wall_solve_s": t_solve,
+        "wall_with_compile_s": t_compile + (t_solve if args.repeat else t_first),
+        "guess_s": t_guess,
+        "gaits_per_s": B / t_solve,
+        "status_counts": {w: words.count(w) for w in sorted(set(words))},
+        "iterations": [s.iterations for s in sols],
+        "objective": [s.objective for s in sols],
+        "max_violation": [s.max_violation for s in sols],
+        "targets": [list(map(float, p[:2])) for p in P],
+        "peak_device_bytes": peak,
+        "peak_device_mb_per_gait": None if peak is None else peak / 1e6 / chunk,
+        "versions": {"jax": jax.__version__, "python": platform.python_version()},
+        "date": datetime.datetime.now().isoformat(timespec="seconds"),
+    }  # fmt: skip
+    if not args.no_profile:
+        res["profile"] = profile(prob, Z0, P, chunk)
+    if args.ipopt_procs:
+        idx = np.linspace(0, B - 1, min(args.ipopt_points, B)).round().astype(int)
+        jobs = [(args.robot, args.intervals, Z0[i], P[i], args.max_iter, args.tol) for i in idx]
+        t3 = time.perf_counter()
+        with mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
+            ref = pool.map(_ipopt_worker, jobs)
+        t_pool = time.perf_counter() - t3
+        both = [(sols[i], r) for i, r in zip(idx, ref, strict=True)
+                if r["status"] == "converged" and sols[i].status.word == "converged"]  # fmt: skip
+        rel = [abs(s.objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
+               for s, r in both]  # fmt: skip
+        per_gait = float(np.mean([r["solve_time_s"] for r in ref]))
+        res["ipopt"] = {
+            "procs": args.ipopt_procs, "points": idx.tolist(), "results": ref,
+            "pool_wall_s": t_pool, "mean_solve_s_per_gait": per_gait,
+            "pool_gaits_per_s_estimate": args.ipopt_procs / per_gait,
+            "status_agree": float(np.mean([r["status"] == sols[i].status.word
+                                           for i, r in zip(idx, ref, strict=True)])),
+            "objective_rel_diff_max": max(rel) if rel else None,
+        }  # fmt: skip
+        res["speedup_vs_pool"] = res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_estimate"]
+    show = {k: v for k, v in res.items() if k not in ("iterations", "objective", "max_violation",
+                                                       "targets")}  # fmt: skip
+    w = max(len(k) for k in show)
+    for k, v in show.items():
+        print(f"{k:<{w}}  {v}")
+    it = np.asarray(res["iterations"])
+    print(f"{'iterations':<{w}}  min {it.min()} median {int(np.median(it))} max {it.max()}")
+    out = Path(args.out or REPO / f"benchmarks/results/solve-{robot.name}-{dev.platform}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2, default=str))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

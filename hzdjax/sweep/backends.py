@@ -1,0 +1,104 @@
+"""Solver backends of a sweep: one chunk of grid points in, one Solution per point out.
+
+``ipopt``: one :class:`~hzdjax.solver.ipopt.IpoptSolver` per problem (its compiled flat
+derivatives built once and reused by every chunk), points solved one after another.
+``jax``: the batched interior-point solver (``hzdjax.solver.ipm``), the whole chunk in one
+vmapped program. Solvers are cached per problem object for the life of the process, so
+sweeps that share a problem (tests, a resumed run in the same process) compile once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import traceback
+
+import jax.numpy as jnp
+import numpy as np
+
+from hzdjax.errors import ConfigError, HzdError
+from hzdjax.solver.results import Solution, Status
+
+BACKENDS = ("jax", "ipopt")
+_SOLVERS: dict = {}  # (id(problem), backend, options) -> (problem, solver)
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveOptions:
+    tol: float = 1e-8
+    max_iter: int = 500
+    source: str | None = None  # the config file, for error messages
+    batch: int | None = None  # jax: pad every chunk to this size (one compiled program)
+
+
+def check_backend(backend: str, source=None) -> None:
+    """Raise ConfigError (field ``solver.backend``) if ``backend`` cannot run here."""
+    if backend == "jax":
+        try:
+            from hzdjax.solver import ipm  # noqa: F401
+        except ImportError:
+            raise ConfigError(
+                source, "solver.backend", "the jax backend is not available in this build"
+            ) from None
+    elif backend == "ipopt":
+        from hzdjax.solver.ipopt import require_cyipopt
+
+        try:
+            require_cyipopt()
+        except HzdError as e:
+            raise ConfigError(source, "solver.backend", e.problem) from None
+    else:
+        raise ConfigError(source, "solver.backend", f"unknown backend {backend!r} (jax or ipopt)")
+
+
+def solve_chunk(problem, P, Z0, backend: str, options: SolveOptions) -> list[Solution]:
+    """Solve the points of one chunk: ``P`` (B, 4) targets, ``Z0`` (B, n) initial guesses."""
+    P, Z0 = np.asarray(P, float), np.asarray(Z0, float)
+    check_backend(backend, options.source)
+    if backend == "ipopt":
+        return _solve_ipopt(problem, P, Z0, options)
+    solver = _jax_solver(problem, P[0], options)
+    if options.batch and options.batch > len(P):
+        return list(solver.solve_batch(Z0, P, chunk=options.batch))
+    return list(solver.solve_batch(Z0, P))
+
+
+def _cached(problem, key, build):
+    k = (id(problem), *key)
+    if k not in _SOLVERS:
+        _SOLVERS[k] = (problem, build())  # the problem is kept alive so its id stays unique
+    return _SOLVERS[k][1]
+
+
+def _jax_solver(problem, p_example, o: SolveOptions):
+    from hzdjax.solver.ipm import IpmOptions, IpmSolver
+
+    return _cached(
+        problem,
+        ("jax", o.tol, o.max_iter),
+        lambda: IpmSolver(
+            problem.nlp, jnp.asarray(p_example), IpmOptions(tol=o.tol, max_iter=o.max_iter)
+        ),
+    )
+
+
+def _solve_ipopt(problem, P, Z0, o: SolveOptions) -> list[Solution]:
+    from hzdjax.solver.ipopt import IpoptOptions, IpoptSolver
+
+    def build():
+        solver = IpoptSolver(problem.nlp, jnp.asarray(P[0]))
+        solver.warmup(Z0[0], P[0])  # compile every callback: solve times exclude compilation
+        return solver
+
+    solver = _cached(problem, ("ipopt",), build)
+    opts = IpoptOptions(tol=o.tol, max_iter=o.max_iter)
+    out = []
+    for p, z0 in zip(P, Z0, strict=True):
+        try:
+            out.append(solver.solve(z0, jnp.asarray(p), opts))
+        except Exception as e:  # one point's failure must not end the sweep
+            msg = f"{type(e).__name__}: {e}".splitlines()[0]
+            traceback.print_exc()
+            out.append(
+                Solution(z0, np.zeros(problem.nlp.m), Status.FAILED, msg, 0, np.nan, np.inf, 0.0)
+            )
+    return out

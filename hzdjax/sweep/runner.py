@@ -1,0 +1,485 @@
+"""The sweep job: config -> grid -> chunks of solves (checkpointed) -> the gait library.
+
+Pipeline of :func:`run_sweep`:
+  1. load and validate the config, load the robot, build the gait problem, resolve every
+     default, check the output folder (and, with ``resume``, that it holds this sweep);
+     nothing is written before all of that has passed;
+  2. plan: the grid points in a fixed order, cut into chunks of at most ``chunk`` points
+     (``generic`` warm starts: flat grid order; ``continuation``: waves of equal grid
+     distance |i - seed|_1 from the seed, a chunk never spanning two waves, so every warm
+     start comes from an earlier chunk);
+  3. per chunk: initial guesses, :func:`~hzdjax.sweep.backends.solve_chunk`, an atomic
+     checkpoint ``chunks/chunk_00003.npz``; finished chunks are loaded on ``resume``;
+  4. the library (``library.h5``, ``summary.csv``, heatmaps) from all chunks, a summary.
+
+Everything but the solve times is a function of the config alone: an interrupted and
+resumed sweep writes the same library as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import yaml
+
+from hzdjax.errors import ConfigError
+from hzdjax.solver.results import Status
+from hzdjax.sweep import backends
+from hzdjax.sweep.config import (
+    Grid,
+    SweepConfig,
+    check_output,
+    config_diff,
+    load_config,
+    make_grid,
+    resolve_config,
+)
+
+RESOLVED = "config.resolved.yaml"
+CHUNKS = "chunks"
+USABLE = (Status.CONVERGED, Status.ACCEPTABLE)  # good enough to warm-start from
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+_ROBOTS: dict = {}  # robot.yaml path -> Robot
+_PROBLEMS: dict = {}  # (robot.yaml path, GaitConfig) -> GaitProblem
+
+
+class Plan(NamedTuple):
+    chunks: tuple  # of (B,) flat point indices, in solving order
+    wave: np.ndarray  # (N,) wave of every point (continuation; 0 for generic)
+
+
+class Setup(NamedTuple):
+    cfg: SweepConfig  # resolved
+    robot: object
+    problem: object
+    grid: Grid
+    plan: Plan
+
+
+@dataclasses.dataclass
+class Results:
+    """Every point's solution (rows in flat grid order; status -1: not solved yet)."""
+
+    z: np.ndarray
+    y: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    objective: np.ndarray
+    max_violation: np.ndarray
+    solve_time: np.ndarray
+    message: np.ndarray
+    warm_from: np.ndarray  # flat index of the warm start's source point, -1: generic guess
+
+    @classmethod
+    def empty(cls, N: int, n: int, m: int) -> Results:
+        f = lambda: np.full(N, np.nan)
+        return cls(
+            np.full((N, n), np.nan),
+            np.full((N, m), np.nan),
+            np.full(N, -1),
+            np.zeros(N, int),
+            f(),
+            f(),
+            f(),
+            np.full(N, "", dtype=object),
+            np.full(N, -1),
+        )
+
+    def chunk(self, pts) -> dict:
+        d = {f.name: getattr(self, f.name)[pts] for f in dataclasses.fields(self)}
+        d["message"] = d["message"].astype(str)
+        return d
+
+    def put(self, pts, data: dict) -> None:
+        for f in dataclasses.fields(self):
+            getattr(self, f.name)[pts] = data[f.name]
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    out: Path
+    files: tuple  # paths written
+    counts: dict  # status word -> number of gaits
+    n_gaits: int
+    n_solved: int  # solved in this run (the rest loaded from checkpoints)
+    solve_time: float  # s (wall) spent solving chunks in this run, guesses and compiling included
+    wall_time: float  # s, the whole run
+
+    @property
+    def library(self) -> Path:
+        return self.out / "library.h5"
+
+
+# ---- setup ----------------------------------------------------------------------------
+
+
+def prepare(cfg: SweepConfig) -> Setup:
+    """Robot, gait problem, resolved config, grid and plan (nothing written)."""
+    import hzdjax
+    from hzdjax.collocation import GaitConfig, GaitProblem
+    from hzdjax.robot import resolve
+
+    path = str(resolve(cfg.robot).resolve())
+    robot = _memo(_ROBOTS, path, lambda: hzdjax.load_robot(path))
+    if robot.base == "planar" and "step_width" in cfg.grid:
+        raise ConfigError(cfg.file, "grid.step_width", f"{robot.name} is planar: no step width")
+    c = cfg.collocation
+    gc = GaitConfig(
+        n_intervals=c.intervals,
+        scheme=c.scheme,
+        degree=c.degree,
+        cost=cfg.cost,
+        mu=cfg.friction or robot.friction,
+        torque_scale=cfg.limits.torque_scale,
+    )
+    problem = _memo(_PROBLEMS, (path, gc), lambda: GaitProblem(robot, gc))
+    p = np.asarray(problem.targets(1.0, 1.0))
+    defaults = {"step_width": problem.nominal_step_width, "clearance": p[3], "friction": gc.mu}
+    res = resolve_config(cfg, defaults)
+    grid = make_grid(res)
+    return Setup(res, robot, problem, grid, make_plan(res, grid))
+
+
+def _memo(cache: dict, key, build):
+    if key not in cache:
+        cache[key] = build()
+    return cache[key]
+
+
+def make_plan(cfg: SweepConfig, grid: Grid) -> Plan:
+    B = cfg.chunk
+    if cfg.warm_start.mode == "generic":
+        order = np.arange(grid.size)
+        return Plan(
+            tuple(order[i : i + B] for i in range(0, grid.size, B)), np.zeros(grid.size, int)
+        )
+    wave = np.abs(grid.multi_index() - np.asarray(cfg.warm_start.seed)).sum(1)
+    chunks = []
+    for w in range(int(wave.max()) + 1):
+        pts = np.flatnonzero(wave == w)
+        chunks += [pts[i : i + B] for i in range(0, len(pts), B)]
+    return Plan(tuple(chunks), wave)
+
+
+def sweep_key(cfg: SweepConfig) -> str:
+    """Hash of the resolved config less its output folder (identifies a sweep's chunks)."""
+    d = cfg.dump()
+    d.pop("output")
+    return hashlib.sha256(yaml.safe_dump(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _leftover(p: Path) -> bool:
+    """Our temp files (a run killed mid-write), or an empty chunks folder."""
+    if p.name.startswith(".") and p.name.endswith(".tmp"):
+        return True
+    return p.name == CHUNKS and p.is_dir() and all(_leftover(c) for c in p.iterdir())
+
+
+def _holds_anything(out: Path) -> bool:
+    return out.is_dir() and not all(_leftover(p) for p in out.iterdir())
+
+
+def _check_folder(s: Setup, resume: bool) -> int:
+    """Validate the output folder for a fresh run or a resume; returns the chunks done."""
+    cfg, out = s.cfg, s.cfg.out
+    check_output(out, cfg.file)
+    if not _holds_anything(out):
+        return 0
+    stored_path = out / RESOLVED
+    done = len(list((out / CHUNKS).glob("chunk_*.npz"))) if (out / CHUNKS).is_dir() else 0
+    if not resume:
+        what = (
+            f"holds a sweep ({done} of {len(s.plan.chunks)} chunks done)"
+            if stored_path.is_file()
+            else "is not empty"
+        )
+        raise ConfigError(
+            cfg.file,
+            "output",
+            f"{out} {what}: use --resume to continue it, or --out DIR to write elsewhere",
+        )
+    if not stored_path.is_file():
+        raise ConfigError(
+            cfg.file,
+            "output",
+            f"{out} is not empty and holds no {RESOLVED} "
+            "(not a sweep folder): use --out DIR to write elsewhere",
+        )
+    stored = yaml.safe_load(stored_path.read_text()) or {}
+    now = yaml.safe_load(cfg.to_yaml())
+    stored.pop("output", None)
+    now.pop("output", None)
+    diff = config_diff(stored, now)
+    if diff:
+        raise ConfigError(
+            cfg.file,
+            diff,
+            f"differs from the sweep in {out} ({RESOLVED}): "
+            "resume with the same config, or use --out DIR",
+        )
+    return done
+
+
+# ---- checkpoints ----------------------------------------------------------------------
+
+
+def write_atomic(path: Path, write) -> None:
+    """``write(file object)`` to a temp file in ``path``'s folder, fsync, rename onto path."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp's 0600 -> what open() would have made
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def chunk_path(out: Path, c: int) -> Path:
+    return out / CHUNKS / f"chunk_{c:05d}.npz"
+
+
+def save_checkpoint(path: Path, pts, data: dict, key: str) -> None:
+    write_atomic(path, lambda f: np.savez(f, points=pts, sweep=key, **data))
+
+
+def load_checkpoint(path: Path, pts, key: str, file) -> dict | None:
+    """A finished chunk's arrays, or None if the file is unreadable (solved again)."""
+    try:
+        with np.load(path) as f:
+            data = {k: f[k] for k in f.files}
+    except (OSError, ValueError, EOFError) as e:
+        print(f"warning: {path}: unreadable ({e}); solving this chunk again", file=sys.stderr)
+        return None
+    if str(data.get("sweep")) != key or not np.array_equal(data.get("points"), pts):
+        raise ConfigError(file, "output", f"{path} belongs to another sweep: use --out DIR")
+    return data
+
+
+def _from_solutions(sols, warm_from) -> dict:
+    return {
+        "z": np.stack([np.asarray(s.z, float) for s in sols]),
+        "y": np.stack([np.asarray(s.y, float) for s in sols]),
+        "status": np.array([int(s.status) for s in sols]),
+        "iterations": np.array([int(s.iterations) for s in sols]),
+        "objective": np.array([float(s.objective) for s in sols]),
+        "max_violation": np.array([float(s.max_violation) for s in sols]),
+        "solve_time": np.array([float(s.solve_time) for s in sols]),
+        "message": np.array([str(s.message) for s in sols]),
+        "warm_from": np.asarray(warm_from, int),
+    }
+
+
+# ---- warm starts ----------------------------------------------------------------------
+
+
+def warm_starts(s: Setup, pts, res: Results):
+    """(Z0 (B, n), warm_from (B,)) for the chunk's points: the generic guess, or (continuation)
+    the z of the converged neighbour one wave closer to the seed with the lowest flat index;
+    failing that the nearest usable point of an earlier wave (|di|_1, then index); failing
+    that the generic guess. Depends only on the config and earlier chunks' results."""
+    from hzdjax.collocation import generic_guess
+
+    P = s.grid.targets()
+    idx = s.grid.multi_index()
+    ok = np.isin(res.status, [int(x) for x in USABLE])
+    Z0, src = [], []
+    for i in pts:
+        j = -1
+        if s.cfg.warm_start.mode == "continuation" and s.plan.wave[i] > 0:
+            earlier = ok & (s.plan.wave < s.plan.wave[i])
+            dist = np.abs(idx - idx[i]).sum(1)
+            cand = np.flatnonzero(earlier & (dist == 1))
+            if not cand.size:
+                cand = np.flatnonzero(earlier)
+                cand = cand[dist[cand] == dist[cand].min()] if cand.size else cand
+            j = int(cand.min()) if cand.size else -1
+        Z0.append(res.z[j] if j >= 0 else generic_guess(s.problem, P[i]))
+        src.append(j)
+    return np.stack(Z0), np.array(src)
+
+
+# ---- progress -------------------------------------------------------------------------
+
+
+class Progress:
+    """Per-chunk progress: a rich bar on a terminal, plain lines otherwise."""
+
+    def __init__(self, total: int, n_chunks: int, enabled: bool = True):
+        self.total, self.n_chunks, self.enabled = total, n_chunks, enabled
+        self.t0, self.solved, self.solve_wall = time.perf_counter(), 0, 0.0
+        self.first = None  # per-gait solve time of the first solved chunk
+        self.bar = None
+        if enabled and sys.stdout.isatty():
+            try:
+                from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+            except ImportError:
+                pass
+            else:
+                cols = (
+                    TextColumn("gaits"),
+                    BarColumn(),
+                    MofNCompleteColumn(),
+                    TextColumn("{task.fields[info]}"),
+                )
+                self.bar = Progress(*cols)
+                self.task = self.bar.add_task("sweep", total=total, info="")
+                self.bar.start()
+
+    def update(self, c, done, converged, solved, wall, solve_sum=0.0) -> None:
+        """After chunk ``c``: ``solved`` gaits solved now in ``wall`` s (0: loaded), their
+        solver-reported times summing to ``solve_sum``. The ETA leaves out the first solved
+        chunk's wall time (compilation) and uses its solve times until a second one ends."""
+        if solved and self.first is None:
+            self.first = solve_sum / solved
+        elif solved:
+            self.solved += solved
+            self.solve_wall += wall
+        per_gait = self.solve_wall / self.solved if self.solved else self.first
+        eta = per_gait * (self.total - done) if per_gait is not None else float("nan")
+        info = (
+            f"converged {converged}  elapsed {time.perf_counter() - self.t0:.0f} s  "
+            f"ETA {_fmt_time(eta)}"
+        )
+        if self.bar is not None:
+            self.bar.update(self.task, completed=done, info=info)
+        elif self.enabled:
+            print(
+                f"chunk {c + 1:>4}/{self.n_chunks}  gaits {done:>5}/{self.total}  {info}",
+                flush=True,
+            )
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def _fmt_time(t: float) -> str:
+    if not np.isfinite(t):
+        return "?"
+    return f"{t:.0f} s" if t < 120 else f"{t / 60:.1f} min"
+
+
+# ---- the job --------------------------------------------------------------------------
+
+
+def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, progress=True):
+    """Run (or resume) the sweep of ``config_path``; returns a :class:`SweepResult`."""
+    import hzdjax
+    from hzdjax.library import write_outputs
+
+    t0 = time.perf_counter()
+    hzdjax.enable_compilation_cache()  # before anything compiles (JAX reads it once)
+    cfg = load_config(config_path, out=out, backend=backend, chunk=chunk)
+    s = prepare(cfg)
+    backends.check_backend(s.cfg.solver.backend, cfg.file)
+    _check_folder(s, resume)
+    out, key = s.cfg.out, sweep_key(s.cfg)
+    (out / CHUNKS).mkdir(parents=True, exist_ok=True)
+    for tmp in [*out.glob(".*.tmp"), *(out / CHUNKS).glob(".*.tmp")]:
+        tmp.unlink()  # left by a killed run (ours: see write_atomic)
+    write_atomic(out / RESOLVED, lambda f: f.write(s.cfg.to_yaml().encode()))
+    nlp = s.problem.nlp
+    res = Results.empty(s.grid.size, nlp.n, nlp.m)
+    opts = backends.SolveOptions(
+        s.cfg.solver.tol, s.cfg.solver.max_iter, str(cfg.file), max(len(c) for c in s.plan.chunks)
+    )
+    _print_header(s, progress)
+    bar = Progress(s.grid.size, len(s.plan.chunks), progress)
+    done = n_solved = 0
+    solve_wall = 0.0
+    try:
+        for c, pts in enumerate(s.plan.chunks):
+            path = chunk_path(out, c)
+            data = load_checkpoint(path, pts, key, cfg.file) if path.is_file() else None
+            t, solved = time.perf_counter(), 0
+            if data is None:
+                Z0, src = warm_starts(s, pts, res)
+                sols = backends.solve_chunk(
+                    s.problem, s.grid.targets()[pts], Z0, s.cfg.solver.backend, opts
+                )
+                data = _from_solutions(sols, src)
+                save_checkpoint(path, pts, data, key)
+                solved = len(pts)
+            res.put(pts, data)
+            done += len(pts)
+            n_solved += solved
+            wall = time.perf_counter() - t
+            solve_wall += wall if solved else 0.0
+            conv = int(np.sum(res.status == int(Status.CONVERGED)))
+            bar.update(c, done, conv, solved, wall, float(np.sum(data["solve_time"])))
+    finally:
+        bar.close()
+    files = write_outputs(out, s, res)
+    counts = status_counts(res.status)
+    result = SweepResult(
+        out,
+        (out / RESOLVED, *files),
+        counts,
+        s.grid.size,
+        n_solved,
+        solve_wall,
+        time.perf_counter() - t0,
+    )
+    if progress:
+        print_summary(s, result)
+    return result
+
+
+def status_counts(status) -> dict:
+    words = [Status(int(x)).word for x in status]
+    return {st.word: words.count(st.word) for st in Status if st.word in words}
+
+
+def _print_header(s: Setup, enabled: bool) -> None:
+    if not enabled:
+        return
+    shape = " x ".join(str(n) for n in s.grid.shape)
+    print(
+        f"sweep {s.cfg.file}: robot {s.robot.name}, {s.grid.size} gaits ({shape}: "
+        f"{' x '.join(s.grid.names)}), {len(s.plan.chunks)} chunks, backend "
+        f"{s.cfg.solver.backend}, warm start {s.cfg.warm_start.mode}",
+        flush=True,
+    )
+    print(f"output {s.cfg.out}", flush=True)
+
+
+def print_summary(s: Setup, r: SweepResult) -> None:
+    print(f"\n{'status':<16}{'gaits':>8}")
+    for word, n in r.counts.items():
+        print(f"{word:<16}{n:>8}")
+    print(f"{'total':<16}{r.n_gaits:>8}")
+    rate = f"{r.n_solved / r.solve_time:.2f}" if r.solve_time > 0 else "-"
+    print(
+        f"\nsolved {r.n_solved} gaits in this run ({r.n_gaits - r.n_solved} from checkpoints) "
+        f"in {r.solve_time:.1f} s: {rate} gaits/s; total time {r.wall_time:.1f} s"
+    )
+    print("written:")
+    for f in r.files:
+        print(f"  {f}")

@@ -1,0 +1,12 @@
+# Digit, the full library: 11 x 11 x 11 = 1,331 gaits over step length, speed and step width.
+robot: digit
+grid:
+  step_length: {linspace: [0.15, 0.45, 11]}  # m
+  speed: {linspace: [0.3, 1.0, 11]}          # m/s
+  step_width: {linspace: [0.15, 0.25, 11]}   # m, lateral foot separation (nominal 0.200)
+collocation: {intervals: 10, scheme: hermite_simpson, degree: 5}
+cost: torque
+solver: {backend: jax, tol: 1.0e-8, max_iter: 500}
+chunk: 121
+warm_start: generic
+output: runs/digit_library
