@@ -92,6 +92,7 @@ def simulate_step(prob, gait, steps: int = 4000, gains: OutputGains | None = Non
     S = np.asarray(prob.robot.mirror)
     q_end, v_end = S @ np.asarray(q), S @ np.asarray(imp.v_plus)
     hb = hybrid.horizontal_base(prob.robot)
-    q_end[hb] -= p_new[: len(hb)] if len(hb) == 2 else p_new[0]
+    # the new stance foot, in the mirrored frame (the mirror flips the base's y)
+    q_end[hb] -= np.diag(S)[hb] * p_new[: len(hb)]
     err = float(max(np.abs(q_end - q0).max(), np.abs(v_end - v0).max()))
     return StepResult(q0, v0, q_end, v_end, t, err)

@@ -1,0 +1,311 @@
+"""HZD output tracking on the sim model: PD on the actuated joints towards a gait's Bezier
+references plus the gait's feedforward torques, touchdown detection, stance switching.
+
+One pure JAX function :func:`control` serves both simulators: MJX rollouts call it inside
+``lax.scan``, the MuJoCo C loop calls its jitted form with numpy arrays; what it needs of the
+simulator comes in a :class:`Sensed` (time, qpos, qvel, foot normal forces, foot x).
+
+Notation:
+  tau: the phase. ``phase="time"``: tau = (t - t_td) / T (t_td the last touchdown), clipped
+  to [0, 1], dtau/dt = 1 / T inside. ``phase="state"``: tau = (theta - theta+) /
+  (theta- - theta+) with theta = base x - stance-foot x (the hip's progress over the stance
+  foot), theta+/- its values at the gait's first and last node, dtau/dt = xdot_base /
+  (theta- - theta+) (stance foot at rest); the references are then the gait's outputs
+  re-fitted as Bezier curves of this phase (least squares over the nodes, same degree, end
+  values kept).
+  r(tau) = B(alpha, tau), dr/dt = B'(alpha, tau) dtau/dt, u_ff(tau): Gait.u interpolated.
+  Left stance (the gait's own labelling) uses r, u_ff as they are. Right stance uses the
+  mirror: with S = robot.mirror on opt coordinates and P = S restricted to the actuated
+  joints (S maps actuated joints onto actuated joints), the mirrored state S q is a
+  left-stance state, so the references are (S q)[act] = r, i.e. q[act] = P r (P = P^-1);
+  torques transform like velocities: u = P u_ff. Continuity check: P r(0) = r(1) for a
+  periodic gait (the reference does not jump at the switch).
+  u = u_ff + kp (r - q_act) + kd (dr/dt - qdot_act), joint side; ctrl = u / gear, clipped
+  to the actuator ctrlrange. Sim actuators that are not gait outputs (Digit's arms, locked
+  in the opt model) hold their opt-model weld angle with the same PD law.
+
+Default gains are per joint: kp = I omega^2, kd = 2 zeta omega I with I the joint's diagonal
+entry of the opt model's mass matrix at the nominal pose (armature included), so one
+(omega, zeta) serves both robots. The opt model has no joint damping or dry friction; the sim
+model's (Digit: 1 Nm/(rad/s), 0.5-1 Nm on every motor) are fed forward along the reference
+velocity (``friction_ff``; it cuts Digit's tracking error from 0.020 to 0.0075 rad RMS).
+
+Touchdown: the swing foot's normal contact force above ``touchdown_force`` m g once
+``min_phase`` of the step has elapsed; without contact the phase holds at 1 (the final pose)
+and the stance switches anyway at ``fallback_phase``. The sim's foot lands 1-2 % of a step
+late or early (tracking lag, soft contact, springs), so a fallback at 1.0 switches stance
+with the swing foot still in the air; waiting for the contact resets the clock on the actual
+touchdown, which is what keeps a time-phased point-foot gait upright (see tests/test_sim.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+import hzdjax.hzd.curves as bz
+from hzdjax import model as hm
+from hzdjax.errors import ConfigError
+from hzdjax.robot import Robot
+
+LEFT, RIGHT = 0, 1
+FRICTION_V = 0.05  # rad/s, smoothing of the dry-friction feedforward's sign
+
+
+class ControlConfig(NamedTuple):
+    """Controller settings (static: they shape the compiled program)."""
+
+    omega: float = 20.0  # rad/s PD bandwidth (per joint, scaled by its inertia)
+    zeta: float = 1.0  # damping ratio
+    phase: str = "time"  # "time" or "state" (see the module notes)
+    touchdown_force: float = 0.05  # swing-foot normal force (fraction of m g) for touchdown
+    min_phase: float = 0.5  # (t - t_td) / T before a touchdown is accepted
+    fallback_phase: float = 1.5  # (t - t_td) / T at which the stance switches regardless
+    feedforward: bool = True
+    friction_ff: bool = True  # add the sim joints' damping and dry friction (the opt model has
+    # neither) along the reference velocity: d dr/dt + f_loss tanh((dr/dt) / FRICTION_V)
+
+
+class ControlParams(NamedTuple):
+    """Per-gait arrays (vmap over gaits); outputs in the robot's actuator order."""
+
+    alpha: jnp.ndarray  # (nu, M + 1) Bezier coefficients of r(tau), left stance
+    T: jnp.ndarray  # () step duration (s)
+    tau_nodes: jnp.ndarray  # (nn,) phase at the gait's nodes (feedforward interpolation)
+    u_nodes: jnp.ndarray  # (nn, nu) joint torques at the nodes (Nm)
+    theta_plus: jnp.ndarray  # () state phase: theta at the first node (m)
+    theta_minus: jnp.ndarray  # () ... and at the last node
+    kp: jnp.ndarray  # (nu_sim,) joint-side gains of every sim actuator (Nm/rad)
+    kd: jnp.ndarray  # (nu_sim,) (Nm s/rad)
+
+
+class ControlState(NamedTuple):
+    t_touchdown: jnp.ndarray  # () time of the last touchdown (s)
+    stance: jnp.ndarray  # () int, LEFT or RIGHT
+    steps: jnp.ndarray  # () int, touchdowns so far
+
+
+class Sensed(NamedTuple):
+    """What the controller reads from a simulator."""
+
+    t: jnp.ndarray  # ()
+    qpos: jnp.ndarray  # (nq_sim,)
+    qvel: jnp.ndarray  # (nv_sim,)
+    foot_force: jnp.ndarray  # (2,) normal force on the left, right foot (N)
+    foot_x: jnp.ndarray  # (2,) world x of the left, right foot sites (m)
+
+
+class ControlInfo(NamedTuple):
+    tau: jnp.ndarray  # () phase used
+    error: jnp.ndarray  # (nu,) q_act - r, tracking error of the outputs (rad)
+    saturated: jnp.ndarray  # (nu_sim,) bool, ctrl clipped
+    touchdown: jnp.ndarray  # () bool, a touchdown was detected at this call
+    ctrl: jnp.ndarray  # (nu_sim,) the motor-side command sent
+
+
+@dataclasses.dataclass(frozen=True)
+class Controller:
+    """Static structure of the controller for one robot (indices, gear, mirror)."""
+
+    config: ControlConfig
+    act_qadr: np.ndarray  # (nu_sim,) sim qpos address of each sim actuator's joint
+    act_dadr: np.ndarray  # (nu_sim,) sim dof address
+    out_of_act: np.ndarray  # (nu_sim,) index into the outputs, -1 for held joints
+    sim_of_out: np.ndarray  # (nu,) sim actuator index of each output
+    q_hold: np.ndarray  # (nu_sim,) hold angle of the non-output actuators
+    gear: np.ndarray  # (nu_sim,)
+    ctrl_lo: np.ndarray  # (nu_sim,)
+    ctrl_hi: np.ndarray
+    P: np.ndarray  # (nu, nu) mirror on the outputs
+    force_threshold: float  # N
+    damping: np.ndarray  # (nu_sim,) sim dof damping of each actuator's joint
+    frictionloss: np.ndarray  # (nu_sim,) sim dof dry friction
+
+
+def make_controller(robot: Robot, config: ControlConfig | None = None) -> Controller:
+    config = config or ControlConfig()
+    if config.phase not in ("time", "state"):
+        raise ConfigError(None, "phase", f"expected 'time' or 'state', got {config.phase!r}")
+    m, opt = robot.sim_mj, robot.opt
+    out_names = list(robot.actuators)
+    joint_of = [m.joint(int(m.actuator_trnid[a, 0])).name for a in range(m.nu)]
+    qadr = np.array([m.joint(j).qposadr[0] for j in joint_of])
+    dadr = np.array([m.joint(j).dofadr[0] for j in joint_of])
+    out_of_act = np.array([out_names.index(j) if j in out_names else -1 for j in joint_of])
+    opt_idx = np.array([opt.jnt_qposadr[opt.joint_id(j)] for j in out_names])
+    P = np.asarray(robot.mirror)[np.ix_(opt_idx, opt_idx)]
+    if not np.allclose(P @ P, np.eye(len(out_names))):
+        raise ConfigError(robot.path, "mirror", "the mirror does not map actuated joints onto "
+                          "actuated joints")  # fmt: skip
+    lo = np.where(m.actuator_ctrllimited > 0, m.actuator_ctrlrange[:, 0], -np.inf)
+    hi = np.where(m.actuator_ctrllimited > 0, m.actuator_ctrlrange[:, 1], np.inf)
+    mg = robot.opt.total_mass * float(np.linalg.norm(np.asarray(opt.gravity)))
+    return Controller(
+        config=config, act_qadr=qadr, act_dadr=dadr, out_of_act=out_of_act,
+        sim_of_out=np.flatnonzero(out_of_act >= 0)[np.argsort(out_of_act[out_of_act >= 0])],
+        q_hold=np.asarray(robot.sim_map.fixed_qpos)[qadr], gear=m.actuator_gear[:, 0].copy(),
+        ctrl_lo=lo, ctrl_hi=hi, P=P, force_threshold=config.touchdown_force * mg,
+        damping=m.dof_damping[dadr].copy(), frictionloss=m.dof_frictionloss[dadr].copy(),
+    )  # fmt: skip
+
+
+def _theta_nodes(prob, gait) -> np.ndarray:
+    """theta = base x - stance-foot x at every node (opt model)."""
+    opt = prob.robot.opt
+    x = lambda q: hm.all_sites(opt, hm.forward_kinematics(opt, q)).pos[prob.site_st, 0]
+    foot_x = jax.jit(jax.vmap(x))(jnp.asarray(gait.q))
+    return np.asarray(gait.q[:, 0]) - np.asarray(foot_x)
+
+
+class StatePhase(NamedTuple):
+    tau_nodes: np.ndarray  # (nn,) state phase at the gait's nodes
+    alpha: np.ndarray  # (n_out, M + 1) outputs re-fitted over it, gait output order
+    theta_plus: float
+    theta_minus: float
+
+
+def state_phase(prob, gait) -> StatePhase:
+    """The state phase of a gait (see the module notes) and its re-fitted Bezier curves."""
+    theta = _theta_nodes(prob, gait)
+    tau = (theta - theta[0]) / (theta[-1] - theta[0])
+    if np.any(np.diff(tau) <= 0):
+        raise ConfigError(None, "phase", "state phase: theta is not monotonic over the gait")
+    q_out = np.asarray(gait.q)[:, np.asarray(prob.out_idx)]
+    alpha = _fit_endpoints(tau, q_out, np.asarray(gait.alpha).shape[1] - 1)
+    return StatePhase(tau, alpha, float(theta[0]), float(theta[-1]))
+
+
+def _fit_endpoints(s: np.ndarray, y: np.ndarray, degree: int) -> np.ndarray:
+    """(n_out, M + 1) least-squares Bezier fit of y (n, n_out) over s with the end values
+    interpolated (alpha_0 = y[0], alpha_M = y[-1]), so the mirrored references meet at the
+    stance switch as the gait's own do."""
+    A = np.asarray(bz.basis(degree, s))
+    rhs = y - np.outer(A[:, 0], y[0]) - np.outer(A[:, -1], y[-1])
+    inner = np.linalg.lstsq(A[:, 1:-1], rhs, rcond=None)[0]
+    return np.concatenate([y[:1], inner, y[-1:]]).T
+
+
+def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
+    """Per-gait controller arrays from a GaitProblem's Gait (left stance at the start)."""
+    _check_outputs(robot, prob)
+    order = _output_order(robot, prob)  # gait output row of each actuator
+    T = float(gait.T)
+    theta = _theta_nodes(prob, gait)
+    if ctl.config.phase == "state":
+        sp = state_phase(prob, gait)
+        alpha, tau_nodes = sp.alpha[order], sp.tau_nodes
+    else:
+        alpha, tau_nodes = np.asarray(gait.alpha)[order], np.asarray(gait.t) / T
+    kp, kd = _gains(ctl, robot)
+    return ControlParams(
+        alpha=jnp.asarray(alpha), T=jnp.asarray(T), tau_nodes=jnp.asarray(tau_nodes),
+        u_nodes=jnp.asarray(np.asarray(gait.u)[:, order]), theta_plus=jnp.asarray(theta[0]),
+        theta_minus=jnp.asarray(theta[-1]), kp=jnp.asarray(kp), kd=jnp.asarray(kd),
+    )  # fmt: skip
+
+
+def _check_outputs(robot, prob) -> None:
+    opt = robot.opt
+    act_idx = sorted(int(opt.jnt_qposadr[opt.joint_id(j)]) for j in robot.actuators)
+    if sorted(int(i) for i in prob.out_idx) != act_idx:
+        raise ConfigError(None, "outputs", "the sim controller tracks the actuated joints: "
+                          "GaitConfig.outputs must be the robot's actuators")  # fmt: skip
+
+
+def _output_order(robot, prob) -> np.ndarray:
+    opt = robot.opt
+    out = [int(i) for i in prob.out_idx]
+    return np.array([out.index(int(opt.jnt_qposadr[opt.joint_id(j)])) for j in robot.actuators])
+
+
+def _gains(ctl: Controller, robot: Robot):
+    """kp = I omega^2, kd = 2 zeta omega I per sim actuator, I from the opt mass matrix at
+    the nominal pose (held joints: the sim model's own diagonal at the nominal pose)."""
+    c = ctl.config
+    M_opt = np.asarray(jax.jit(lambda q: hm.mass_matrix(robot.opt, q))(robot.q_nominal))
+    m = robot.sim_mj
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.qpos_nominal_sim
+    mujoco.mj_forward(m, d)
+    M_sim = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M_sim)
+    inertia = np.diag(M_sim)[ctl.act_dadr].copy()
+    opt = robot.opt
+    for a, o in enumerate(ctl.out_of_act):
+        if o >= 0:
+            i = opt.jnt_dofadr[opt.joint_id(robot.actuators[o])]
+            inertia[a] = M_opt[i, i]
+    return inertia * c.omega**2, 2.0 * c.zeta * c.omega * inertia
+
+
+def initial_control_state(dtype=jnp.float64) -> ControlState:
+    return ControlState(jnp.zeros((), dtype), jnp.asarray(LEFT), jnp.asarray(0))
+
+
+def _phase(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
+    """(tau, dtau/dt) of the current step."""
+    if ctl.config.phase == "time":
+        raw = (s.t - st.t_touchdown) / p.T
+        inside = (raw >= 0.0) & (raw <= 1.0)
+        return jnp.clip(raw, 0.0, 1.0), jnp.where(inside, 1.0 / p.T, 0.0)
+    span = p.theta_minus - p.theta_plus
+    theta = s.qpos[0] - jnp.where(st.stance == LEFT, s.foot_x[0], s.foot_x[1])
+    raw = (theta - p.theta_plus) / span
+    inside = (raw >= 0.0) & (raw <= 1.0)
+    return jnp.clip(raw, 0.0, 1.0), jnp.where(inside, s.qvel[0] / span, 0.0)
+
+
+def references(ctl: Controller, p: ControlParams, stance, tau, dtau):
+    """(r, dr/dt, u_ff) of the outputs (nu,) for the given stance (mirrored for RIGHT)."""
+    r = bz.bezier(p.alpha, tau)
+    dr = bz.bezier(p.alpha, tau, 1) * dtau
+    u = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.u_nodes)
+    if not ctl.config.feedforward:
+        u = jnp.zeros_like(u)
+    P = jnp.asarray(ctl.P, r.dtype)
+    right = stance == RIGHT
+    return (jnp.where(right, P @ r, r), jnp.where(right, P @ dr, dr),
+            jnp.where(right, P @ u, u))  # fmt: skip
+
+
+def detect_touchdown(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
+    """New controller state after a touchdown check (swing-foot force after min_phase, or
+    the fallback phase), and whether one happened."""
+    c = ctl.config
+    elapsed = (s.t - st.t_touchdown) / p.T
+    f_swing = jnp.where(st.stance == LEFT, s.foot_force[1], s.foot_force[0])
+    td = (elapsed >= c.min_phase) & (
+        (f_swing > ctl.force_threshold) | (elapsed >= c.fallback_phase)
+    )
+    new = ControlState(
+        t_touchdown=jnp.where(td, s.t, st.t_touchdown),
+        stance=jnp.where(td, 1 - st.stance, st.stance),
+        steps=st.steps + td.astype(st.steps.dtype),
+    )
+    return new, td
+
+
+def control(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
+    """One control update: -> (ControlState, ctrl (nu_sim,), ControlInfo)."""
+    st, td = detect_touchdown(ctl, p, st, s)
+    tau, dtau = _phase(ctl, p, st, s)
+    r, dr, u_ff = references(ctl, p, st.stance, tau, dtau)
+    q = s.qpos[ctl.act_qadr]
+    dq = s.qvel[ctl.act_dadr]
+    held = jnp.asarray(ctl.out_of_act < 0)
+    oi = jnp.asarray(np.maximum(ctl.out_of_act, 0))
+    q_ref = jnp.where(held, jnp.asarray(ctl.q_hold, q.dtype), r[oi])
+    dq_ref = jnp.where(held, 0.0, dr[oi])
+    u = jnp.where(held, 0.0, u_ff[oi]) + p.kp * (q_ref - q) + p.kd * (dq_ref - dq)
+    if ctl.config.friction_ff:
+        u = u + ctl.damping * dq_ref + ctl.frictionloss * jnp.tanh(dq_ref / FRICTION_V)
+    raw = u / jnp.asarray(ctl.gear, u.dtype)
+    ctrl = jnp.clip(raw, jnp.asarray(ctl.ctrl_lo, u.dtype), jnp.asarray(ctl.ctrl_hi, u.dtype))
+    err = q[jnp.asarray(ctl.sim_of_out)] - r
+    info = ControlInfo(tau=tau, error=err, saturated=raw != ctrl, touchdown=td, ctrl=ctrl)
+    return st, ctrl, info

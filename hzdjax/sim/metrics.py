@@ -1,0 +1,126 @@
+"""Per-rollout metrics: steps walked before a fall, speed and step length against the gait's
+targets, tracking error, torque saturation, foot slip, and a pass flag.
+
+Pure jnp on one :class:`~hzdjax.sim.rollout.Rollout` (vmap it over a batch:
+:func:`batch_metrics`). A fall is the first log sample with the torso origin below
+``height_fraction`` of its initial height, the torso tilted more than ``max_tilt`` from
+upright, a non-foot geom in contact with the floor, or the origin of a body that carries no
+foot geom within ``body_margin`` of the floor (the sim models' only collisions are the feet's
+pairs, so bodies are checked by their origins). Everything else is measured on what came
+before the fall. Speed and step length are measured over whole steps, between touchdown
+events, leaving out the first ``skip_steps`` (the start transient).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class MetricsConfig(NamedTuple):
+    height_fraction: float = 0.7
+    max_tilt: float = np.pi / 4  # rad
+    body_margin: float = 0.02  # m
+    speed_tol: float = 0.10  # |relative speed error| for a pass
+    skip_steps: int = 1
+
+
+class Metrics(NamedTuple):
+    steps: jnp.ndarray  # touchdowns before the fall (all of them if none)
+    fell: jnp.ndarray  # bool
+    fall_time: jnp.ndarray  # s (inf if no fall)
+    speed: jnp.ndarray  # mean forward speed of the torso (m/s; nan: too few steps)
+    speed_error: jnp.ndarray  # (speed - target) / target
+    step_length: jnp.ndarray  # mean (m)
+    step_length_error: jnp.ndarray  # relative
+    tracking_rms: jnp.ndarray  # rad, all outputs and samples before the fall
+    saturation: jnp.ndarray  # fraction of samples with an actuator at its ctrl limit
+    slip: jnp.ndarray  # max horizontal displacement of a stance foot during its stance (m)
+    passed: jnp.ndarray  # bool: >= n_steps steps before any fall and |speed_error| <= tol
+
+
+def tilt(quat: jnp.ndarray) -> jnp.ndarray:
+    """Angle (rad) between a body's z axis and the world's, from its (w, x, y, z) quat."""
+    c = 1.0 - 2.0 * (quat[..., 1] ** 2 + quat[..., 2] ** 2)  # R[2, 2]
+    return jnp.arccos(jnp.clip(c, -1.0, 1.0))
+
+
+def fall_flags(log, height0, cfg: MetricsConfig | None = None) -> jnp.ndarray:
+    """(n_log,) bool: the fall criteria at every sample."""
+    cfg = cfg or MetricsConfig()
+    return (
+        (log.torso_pos[:, 2] < cfg.height_fraction * height0)
+        | (tilt(log.torso_quat) > cfg.max_tilt)
+        | log.other_contact
+        | (log.min_body_height < cfg.body_margin)
+    )
+
+
+def metrics(ro, step_length, speed, n_steps: int, height0=None,
+            cfg: MetricsConfig | None = None) -> Metrics:  # fmt: skip
+    """Metrics of one rollout against targets (step_length m, speed m/s); ``height0`` the
+    nominal torso height (default: the first sample's)."""
+    cfg = cfg or MetricsConfig()
+    log, ev = ro.log, ro.events
+    h0 = log.torso_pos[0, 2] if height0 is None else height0
+    flags = fall_flags(log, h0, cfg)
+    fell = flags.any()
+    i_fall = jnp.argmax(flags)
+    t_fall = jnp.where(fell, log.t[i_fall], jnp.inf)
+    before = log.t < t_fall  # samples before the fall
+    steps = jnp.where(fell, log.steps[i_fall], ro.steps)
+    # events 0 .. i1 happened before the fall (event 0 is the start)
+    valid = jnp.isfinite(ev.t) & (ev.t < t_fall)
+    i1 = jnp.sum(valid) - 1
+    k = jnp.arange(ev.t.shape[0])
+    i0 = jnp.minimum(cfg.skip_steps, i1)
+    dx = ev.torso_pos[i1, 0] - ev.torso_pos[i0, 0]
+    v = jnp.where(i1 > i0, dx / (ev.t[i1] - ev.t[i0]), jnp.nan)
+    # step i: the landing foot (new stance) ahead of the other (the previous stance)
+    st = ev.stance
+    land = jnp.take_along_axis(ev.foot_pos[:, :, 0], st[:, None], 1)[:, 0]
+    other = jnp.take_along_axis(ev.foot_pos[:, :, 0], (1 - st)[:, None], 1)[:, 0]
+    use = (k > cfg.skip_steps) & (k <= i1)
+    L = _masked_mean(land - other, use)
+    # slip: stance foot of step i (stance st[i]) from event i to event i + 1
+    nxt = jnp.roll(ev.foot_pos, -1, axis=0)
+    foot_i = jnp.take_along_axis(ev.foot_pos, st[:, None, None], 1)[:, 0, :2]
+    foot_n = jnp.take_along_axis(nxt, st[:, None, None], 1)[:, 0, :2]
+    slip = jnp.where(k < i1, jnp.linalg.norm(foot_n - foot_i, axis=-1), 0.0).max(initial=0.0)
+    err = log.error
+    n_before = jnp.maximum(before.sum(), 1)
+    rms = jnp.sqrt(jnp.sum(jnp.where(before[:, None], err**2, 0.0)) / (n_before * err.shape[1]))
+    sat = jnp.sum(before & log.saturated.any(-1)) / n_before
+    speed_err = (v - speed) / speed
+    return Metrics(
+        steps=steps, fell=fell, fall_time=t_fall, speed=v, speed_error=speed_err,
+        step_length=L, step_length_error=(L - step_length) / step_length, tracking_rms=rms,
+        saturation=sat, slip=slip,
+        passed=(steps >= n_steps) & (jnp.abs(speed_err) <= cfg.speed_tol),
+    )  # fmt: skip
+
+
+def _masked_mean(x, mask):
+    n = mask.sum()
+    return jnp.where(n > 0, jnp.sum(jnp.where(mask, x, 0.0)) / jnp.maximum(n, 1), jnp.nan)
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps", "cfg"))
+def batch_metrics(ro, step_length, speed, n_steps: int, height0=None,
+                  cfg: MetricsConfig | None = None) -> Metrics:  # fmt: skip
+    """Metrics of a (n_gaits, n_perts) batch of rollouts (jitted); targets and height0 per
+    gait (height0 default: each rollout's first sample)."""
+    G = ro.steps.shape[0]
+    h0 = jnp.full(G, jnp.nan) if height0 is None else jnp.asarray(height0)
+
+    def one(r, L, v, h):
+        h = jnp.where(jnp.isnan(h), r.log.torso_pos[0, 2], h)
+        return metrics(r, L, v, n_steps, h, cfg)
+
+    per_pert = jax.vmap(one, in_axes=(0, None, None, None))
+    return jax.vmap(per_pert)(ro, jnp.broadcast_to(step_length, (G,)),
+                              jnp.broadcast_to(speed, (G,)), h0)  # fmt: skip

@@ -1,0 +1,341 @@
+"""Gaits in simulation (hzdjax.sim) on the five-link walker: initial state, controller,
+MJX against MuJoCo C, walking, a push that fells it, Floquet multipliers; Digit (slow)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import hzdjax.sim.metrics as mt
+import hzdjax.sim.rollout as ro
+from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess
+from hzdjax.sim.control import (
+    ControlConfig,
+    Sensed,
+    control,
+    control_params,
+    initial_control_state,
+    references,
+)
+from hzdjax.sim.initial import foot_clearance, initial_state
+
+N_INTERVALS = 10
+STEP, SPEED = 0.4, 0.8  # test_gait's targets (T = 0.5 s)
+N_STEPS = 6  # steps the gait must walk in MJX
+DURATION = 5.0  # s of MJX rollout: ~8 steps of the state-phase closed loop (0.55-0.6 s each)
+STATE = ControlConfig(phase="state")
+TIME = ControlConfig(phase="time")
+# MJX and MuJoCo C run the same float64 algorithms (sphere-plane pairs, Newton solver) and
+# the same jitted controller: measured 2e-15 over the first step; 1e-8 leaves room for
+# solver iteration counts that end differently, far below any physical effect.
+PARITY_TOL = 1e-8
+# jacfwd through RK4, guard and impact vs central differences (step 1e-6) of the same
+# float64 map: truncation ~ eps^2 |P'''| and rounding ~ 1e-16 / eps, ~1e-8 relative (measured
+# 9e-9); 1e-6 relative to max |DP|.
+FD_EPS, FD_TOL = 1e-6, 1e-6
+FLOQUET_STEPS = 200  # RK4 steps per gait period in the return map (dt = 2.5 ms)
+TRIVIAL_TOL = 1e-6  # |multiplier| of the 3 directions across the post-impact set
+REFERENCE_JUMP_TOL = 1e-3  # rad: P r(0) vs r(1) (the gait's periodicity, N = 10 HS)
+
+cyipopt = pytest.importorskip("cyipopt")
+
+
+# ---- fixtures -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def five_gait(fivelink):
+    """(problem, gait) of a five-link gait solved by IPOPT from the generic guess."""
+    from hzdjax.solver import Status
+    from hzdjax.solver.ipopt import IpoptSolver
+
+    prob = GaitProblem(fivelink, GaitConfig(n_intervals=N_INTERVALS))
+    p = prob.targets(STEP, SPEED)
+    sol = IpoptSolver(prob.nlp, p).solve(generic_guess(prob, p), p)
+    assert sol.status in (Status.CONVERGED, Status.ACCEPTABLE), sol.message
+    return prob, prob.unpack(sol.z)
+
+
+@pytest.fixture(scope="module")
+def start(fivelink, five_gait):
+    return initial_state(fivelink, five_gait[1])
+
+
+@pytest.fixture(scope="module")
+def sx_state(fivelink):
+    return ro.setup(fivelink, STATE)
+
+
+@pytest.fixture(scope="module")
+def params_state(sx_state, fivelink, five_gait):
+    return control_params(sx_state.ctl, fivelink, *five_gait)
+
+
+def _perturbations(robot):
+    """nominal, a push (150 N forward for 0.2 s at 1.2 s), torso mass +-10 %, friction / 2,
+    initial joint-velocity noise (0.1 rad/s)."""
+    noise = np.zeros(robot.sim_mj.nv)
+    noise[3:] = 0.1 * np.random.default_rng(0).standard_normal(robot.sim_mj.nv - 3)
+    return ro.stack([
+        ro.nominal(robot),
+        ro.nominal(robot, push=[150.0, 0.0, 0.0], push_start=1.2, push_duration=0.2),
+        ro.nominal(robot, mass_scale=1.1),
+        ro.nominal(robot, mass_scale=0.9),
+        ro.nominal(robot, friction_scale=0.5),
+        ro.nominal(robot, dqvel=noise),
+    ])  # fmt: skip
+
+
+NOMINAL, PUSH, HEAVY, LIGHT, SLIPPERY, NOISY = range(6)
+
+
+@pytest.fixture(scope="module")
+def batch(fivelink, sx_state, params_state, start):
+    """One batched MJX run: 1 gait x the perturbations above, and its metrics."""
+    f = ro.make_rollout(sx_state, DURATION)
+    perts = _perturbations(fivelink)
+    out = f(ro.stack([params_state]), jnp.asarray(start.qpos)[None],
+            jnp.asarray(start.qvel)[None], perts)  # fmt: skip
+    m = mt.batch_metrics(out, STEP, SPEED, N_STEPS)
+    return out, jax.tree.map(lambda a: np.asarray(a)[0], m)
+
+
+# ---- initial state and controller -------------------------------------------------------------
+
+
+def test_initial_state_touches_floor(fivelink, five_gait, start):
+    """Stance foot geom just touching the floor (the shift is ~0 for the five-link walker:
+    its floor is lowered by the foot radius), swing foot on the ground too (it has just
+    been the stance foot) and the opt state mapped exactly."""
+    assert abs(start.clearance[0]) < 1e-9
+    assert abs(start.shift) < 1e-6
+    assert -1e-9 < start.clearance[1] < 1e-4
+    np.testing.assert_allclose(foot_clearance(fivelink, start.qpos), start.clearance, atol=1e-12)
+    q0 = five_gait[1].q[0]
+    np.testing.assert_allclose(start.qpos[2:], q0[2:], atol=1e-12)  # pitch and joints
+
+
+def test_mirror_references_continuous(fivelink, five_gait, sx_state, params_state):
+    """Right stance uses P r: at the switch P r(0) equals r(1) of the left-stance step
+    (relabelled periodicity), so the references do not jump; P is an involution. With the
+    time phase the left-stance references are the gait's outputs and torques."""
+    sx_time = ro.setup(fivelink, TIME)
+    params_time = control_params(sx_time.ctl, fivelink, *five_gait)
+    P = sx_state.ctl.P
+    np.testing.assert_allclose(P @ P, np.eye(len(P)), atol=0)
+    for sx, p in ((sx_time, params_time), (sx_state, params_state)):
+        r1, _, u1 = references(sx.ctl, p, 0, 1.0, 1.0)
+        r0, _, u0 = references(sx.ctl, p, 1, 0.0, 1.0)
+        assert np.abs(np.asarray(r1 - r0)).max() < REFERENCE_JUMP_TOL, sx.ctl.config.phase
+    prob, g = five_gait
+    k = 6  # the node at tau = 0.3 (HS, N = 10: 21 nodes)
+    np.testing.assert_allclose(g.t[k] / g.T, 0.3, atol=1e-12)
+    r, _, u = references(sx_time.ctl, params_time, 0, 0.3, 1.0 / g.T)
+    np.testing.assert_allclose(r, g.q[k, prob.out_idx], atol=1e-4)  # y = 0 to HS accuracy
+    np.testing.assert_allclose(u, g.u[k], atol=1e-9)
+
+
+def test_controller_jit_vmap(sx_state, params_state, start):
+    """control() under jit and vmap equals per-sample calls."""
+    rng = np.random.default_rng(0)
+    n = 3
+    S = Sensed(
+        t=jnp.asarray(rng.uniform(0.0, 0.6, n)),
+        qpos=jnp.asarray(start.qpos + 0.02 * rng.standard_normal((n, len(start.qpos)))),
+        qvel=jnp.asarray(start.qvel + 0.1 * rng.standard_normal((n, len(start.qvel)))),
+        foot_force=jnp.asarray(rng.uniform(0.0, 300.0, (n, 2))),
+        foot_x=jnp.asarray(rng.uniform(-0.4, 0.4, (n, 2))),
+    )
+    cs = initial_control_state()
+    f = jax.jit(jax.vmap(lambda s: control(sx_state.ctl, params_state, cs, s)))
+    batch = f(S)
+    for i in range(n):
+        one = control(sx_state.ctl, params_state, cs, jax.tree.map(lambda a, i=i: a[i], S))
+        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(batch), strict=True):
+            np.testing.assert_allclose(np.asarray(b)[i], a, atol=1e-12)
+
+
+# ---- MJX rollouts -------------------------------------------------------------------------
+
+
+def test_mjx_matches_mujoco_c(fivelink, sx_state, params_state, start, batch, five_gait):
+    """The batched MJX rollout (nominal element) and the MuJoCo C loop with the same
+    controller agree over the first step (until the first touchdown)."""
+    out, _ = batch
+    T = five_gait[1].T
+    c = ro.rollout_c(sx_state, params_state, start.qpos, start.qvel, ro.nominal(fivelink), T)
+    n = len(c.log.t)
+    mjx_log = jax.tree.map(lambda a: np.asarray(a)[0, NOMINAL, :n], out.log)
+    assert c.steps == 0 and np.all(mjx_log.steps == 0)
+    np.testing.assert_allclose(mjx_log.t, c.log.t, atol=1e-12)
+    np.testing.assert_allclose(mjx_log.qpos, c.log.qpos, atol=PARITY_TOL)
+    np.testing.assert_allclose(mjx_log.qvel, c.log.qvel, atol=PARITY_TOL)
+    np.testing.assert_allclose(mjx_log.foot_force, c.log.foot_force, atol=PARITY_TOL * 1e3)
+
+
+def test_walks_n_steps(batch, five_gait):
+    """The state-phase closed loop walks N_STEPS steps (and on to the end of the rollout)
+    at the gait's speed within 10 %."""
+    out, m = batch
+    assert not m.fell[NOMINAL]
+    assert m.steps[NOMINAL] >= N_STEPS
+    assert abs(m.step_length_error[NOMINAL]) < 0.05
+    assert m.passed[NOMINAL], f"speed error {m.speed_error[NOMINAL]:+.3f}"
+    assert m.saturation[NOMINAL] < 0.01
+    assert m.tracking_rms[NOMINAL] < 0.02
+
+
+def test_perturbed_models_walk(batch):
+    """Torso mass +-10 %, half the friction and initial velocity noise: still N_STEPS."""
+    _, m = batch
+    for k in (HEAVY, LIGHT, SLIPPERY, NOISY):
+        assert not m.fell[k] and m.steps[k] >= N_STEPS, k
+
+
+def test_push_fells_it(batch):
+    """A 150 N push for 0.2 s (30 Ns, ~1 m/s for 32 kg) mid-walk: a fall, after the push,
+    and the metrics do not pass it."""
+    out, m = batch
+    assert m.fell[PUSH] and not m.passed[PUSH]
+    assert 1.2 < m.fall_time[PUSH] < DURATION
+    assert m.steps[PUSH] < N_STEPS
+    assert m.steps[PUSH] >= 2  # it walked until the push
+
+
+@pytest.mark.parametrize("fallback", [1.0, 1.5])
+def test_time_phase_touchdown_logic(fivelink, five_gait, start, fallback):
+    """The time phase (tau = (t - t_td) / T) on MuJoCo C (sparing an MJX compilation).
+    Switching stance at tau = 1 whether or not the swing foot has landed (it lands 1-2 %
+    late in the sim) falls within a few steps: the time-phased stance-leg pendulum is
+    open-loop unstable (Floquet multiplier ~9, slow test below). Holding the final pose
+    until the contact (the default fallback, 1.5 T) walks: the touchdown resets the clock,
+    which feeds the pendulum's state back through the step timing."""
+    sx = ro.setup(fivelink, TIME._replace(fallback_phase=fallback))
+    p = control_params(sx.ctl, fivelink, *five_gait)
+    c = ro.rollout_c(sx, p, start.qpos, start.qvel, ro.nominal(fivelink), DURATION)
+    m = mt.metrics(c, STEP, SPEED, N_STEPS)
+    if fallback == 1.0:
+        assert bool(m.fell) and int(m.steps) < N_STEPS
+    else:
+        assert not bool(m.fell) and int(m.steps) >= N_STEPS
+
+
+# ---- Floquet --------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def floquet_state(five_gait):
+    from hzdjax.sim.floquet import compile_map, floquet, return_map
+
+    prob, g = five_gait
+    rm = return_map(prob, g, "state", steps=FLOQUET_STEPS)
+    cm = compile_map(rm)
+    return rm, cm, floquet(prob, g, maps=(rm, cm), newton_iters=4)
+
+
+def test_floquet_matches_finite_differences(floquet_state):
+    rm, cm, fl = floquet_state
+    x = jnp.asarray(fl.x_fixed)
+    cols = []
+    for i in range(x.shape[0]):
+        hi = np.asarray(cm.P(x.at[i].add(FD_EPS))[0])
+        lo = np.asarray(cm.P(x.at[i].add(-FD_EPS))[0])
+        cols.append((hi - lo) / (2 * FD_EPS))
+    fd = np.stack(cols, 1)
+    np.testing.assert_allclose(fl.DP, fd, atol=FD_TOL * np.abs(fd).max())
+
+
+def test_floquet_walking_gait_stable(floquet_state):
+    """State phase (the controller that walks in MJX): a periodic orbit, every nontrivial
+    multiplier inside the unit circle, the trivial ones zero."""
+    _, _, fl = floquet_state
+    assert fl.fixed_point_error < 1e-10
+    assert fl.invariance_error < 1e-8
+    assert len(fl.multipliers) == 10  # 13 reduced coordinates - 3 across the impact set
+    assert np.abs(fl.multipliers).max() < 1.0, fl.multipliers
+    assert np.sort(np.abs(fl.all_multipliers))[:3].max() < TRIVIAL_TOL
+
+
+def test_vector_field_matches_hybrid_simulate(five_gait):
+    """The return map's closed loop (time phase) is hzdjax.hybrid.simulate's: one RK4 step
+    from a few states along the gait."""
+    from hzdjax.hybrid.simulate import make_step_fn
+    from hzdjax.sim.floquet import _rk4, vector_field
+
+    prob, g = five_gait
+    ref, _ = make_step_fn(prob, g)
+    ours = jax.jit(_rk4(vector_field(prob, g, "time")))
+    for k in (0, 7, 15):
+        a = ref(g.t[k], jnp.asarray(g.q[k]), jnp.asarray(g.v[k]), 1e-3)
+        b = ours(g.t[k], jnp.asarray(g.q[k]), jnp.asarray(g.v[k]), 1e-3)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_allclose(y, x, atol=1e-10)
+
+
+@pytest.mark.slow
+def test_floquet_time_phase_unstable(five_gait):
+    """The time-phased closed loop: the collocated orbit is periodic (to the HS accuracy),
+    but one multiplier is > 1 (the stance-leg pendulum), which is why it falls in MJX."""
+    from hzdjax.sim.floquet import floquet
+
+    prob, g = five_gait
+    fl = floquet(prob, g, "time", steps=FLOQUET_STEPS)
+    assert fl.fixed_point_error < 1e-3
+    assert np.abs(fl.multipliers).max() > 1.0
+    assert np.sort(np.abs(fl.multipliers))[-2] < 1.0  # only one unstable direction
+
+
+# ---- Digit (slow) -------------------------------------------------------------------------
+
+# Digit: 6 connect loops, 8 box-floor contact points, Newton solver stopping at its
+# tolerance: MJX and C differ by ~1e-5 in qpos and ~1e-3 in qvel over 0.3 s (measured 1e-5,
+# 1.4e-3); the bounds are 10x those.
+DIGIT_QPOS_TOL, DIGIT_QVEL_TOL = 1e-4, 2e-2
+
+
+@pytest.mark.slow
+def test_digit_rollout_end_to_end(digit):
+    """A Digit gait (benchmarks/results/gait_ipopt-digit.npy) through the whole path:
+    initial state (loops closed, springs at rest, foot on the floor), 20 sim actuators (12
+    outputs + arms held), MJX for 0.6 s with a touchdown, parity with MuJoCo C."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks/results/gait_ipopt-digit.npy"
+    prob = GaitProblem(digit, GaitConfig(n_intervals=10))
+    z = np.load(path)
+    if z.shape[0] != prob.nlp.n:
+        pytest.skip(f"{path.name} has {z.shape[0]} variables, the NLP {prob.nlp.n}")
+    g = prob.unpack(z)
+    st = initial_state(digit, g)
+    m = digit.sim_mj
+    assert abs(st.clearance[0]) < 1e-9
+    for j in ("left_shin", "left_heel_spring", "right_shin", "right_heel_spring"):
+        a = m.joint(j).qposadr[0]
+        assert st.qpos[a] == m.qpos_spring[a]
+    d = mujoco.MjData(m)
+    d.qpos[:] = st.qpos
+    mujoco.mj_forward(m, d)
+    assert np.abs(d.efc_pos[: d.ne]).max() < 1e-6  # the connect loops closed
+    sx = ro.setup(digit, TIME)
+    p = control_params(sx.ctl, digit, prob, g)
+    r1, _, _ = references(sx.ctl, p, 0, 1.0, 1.0)
+    r0, _, _ = references(sx.ctl, p, 1, 0.0, 1.0)
+    assert np.abs(np.asarray(r1 - r0)).max() < REFERENCE_JUMP_TOL
+    dur = 0.6
+    out = ro.make_rollout(sx, dur)(
+        ro.stack([p]),
+        jnp.asarray(st.qpos)[None],
+        jnp.asarray(st.qvel)[None],
+        ro.stack([ro.nominal(digit)]),
+    )
+    log = jax.tree.map(lambda a: np.asarray(a)[0, 0], out.log)
+    assert log.saturated.shape[1] == m.nu == 20
+    assert int(out.steps[0, 0]) == 1  # touchdown near T
+    assert 0.8 * g.T < float(out.events.t[0, 0, 1]) < 1.1 * g.T
+    assert not bool(mt.fall_flags(jax.tree.map(jnp.asarray, log), log.torso_pos[0, 2]).any())
+    c = ro.rollout_c(sx, p, st.qpos, st.qvel, ro.nominal(digit), dur)
+    np.testing.assert_allclose(log.qpos, c.log.qpos, atol=DIGIT_QPOS_TOL)
+    np.testing.assert_allclose(log.qvel, c.log.qvel, atol=DIGIT_QVEL_TOL)
