@@ -73,14 +73,13 @@ def profile(prob, Z0, P, chunk):
 
 
 def _ipopt_worker(job):
-    robot, intervals, z0, p, max_iter, tol = job
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    robot, intervals, z0, p, max_iter, tol, cvt = job
     import hzdjax as hz
     from hzdjax.solver.ipopt import IpoptOptions, IpoptSolver
 
     hz.enable_compilation_cache()
     prob = GaitProblem(hz.load_robot(robot), GaitConfig(n_intervals=intervals))
-    s = IpoptSolver(prob.nlp, p, IpoptOptions(max_iter=max_iter, tol=tol, constr_viol_tol=tol))
+    s = IpoptSolver(prob.nlp, p, IpoptOptions(max_iter=max_iter, tol=tol, constr_viol_tol=cvt))
     t0 = time.perf_counter()
     s.warmup(z0, p)
     t_c = time.perf_counter() - t0
@@ -98,7 +97,8 @@ def main(argv=None) -> int:
     ap.add_argument("--intervals", type=int, default=10)
     ap.add_argument("--chunk", type=int, default=None)
     ap.add_argument("--max-iter", type=int, default=500)
-    ap.add_argument("--tol", type=float, default=1e-8)
+    ap.add_argument("--tol", type=float, default=1e-8, help="optimality tolerance")
+    ap.add_argument("--constr-viol-tol", type=float, default=1e-8)
     ap.add_argument("--ipopt-procs", type=int, default=0)
     ap.add_argument("--ipopt-points", type=int, default=16)
     ap.add_argument("--no-profile", action="store_true")
@@ -114,7 +114,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     Z0 = generic_guess_batch(prob, P)
     t_guess = time.perf_counter() - t0
-    opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol, constr_viol_tol=args.tol)
+    opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
+                          constr_viol_tol=args.constr_viol_tol)  # fmt: skip
     solver = ipm.IpmSolver(prob.nlp, P[0], opts)
     t1 = time.perf_counter()
     zc, pc = jnp.asarray(Z0[:chunk]), jnp.asarray(P[:chunk])
@@ -155,10 +156,20 @@ def main(argv=None) -> int:
         res["profile"] = profile(prob, Z0, P, chunk)
     if args.ipopt_procs:
         idx = np.linspace(0, B - 1, min(args.ipopt_points, B)).round().astype(int)
-        jobs = [(args.robot, args.intervals, Z0[i], P[i], args.max_iter, args.tol) for i in idx]
+        jobs = [(args.robot, args.intervals, Z0[i], P[i], args.max_iter, args.tol,
+                 args.constr_viol_tol) for i in idx]  # fmt: skip
         t3 = time.perf_counter()
-        with mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
-            ref = pool.map(_ipopt_worker, jobs)
+        env = dict(os.environ)
+        # the workers: one CPU core each, no GPU (they inherit this environment at spawn)
+        os.environ["JAX_PLATFORMS"] = "cpu"
+        os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false"
+        os.environ["OMP_NUM_THREADS"] = "1"
+        try:
+            with mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
+                ref = pool.map(_ipopt_worker, jobs, chunksize=1)
+        finally:
+            os.environ.clear()
+            os.environ.update(env)
         t_pool = time.perf_counter() - t3
         both = [(sols[i], r) for i, r in zip(idx, ref, strict=True)
                 if r["status"] == "converged" and sols[i].status.word == "converged"]  # fmt: skip

@@ -5,7 +5,7 @@ grid:
   speed: {linspace: [0.3, 1.0, 11]}          # m/s
 collocation: {intervals: 10, scheme: hermite_simpson, degree: 5}
 cost: torque
-solver: {backend: jax, tol: 1.0e-8, max_iter: 500}
+solver: {backend: jax, tol: 1.0e-4, max_iter: 500}   # optimality 1e-4 (as C-FROST); feasibility 1e-8
 chunk: 121
 warm_start: generic
 output: runs/digit_forward

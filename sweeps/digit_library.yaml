@@ -6,7 +6,7 @@ grid:
   step_width: {linspace: [0.15, 0.25, 11]}   # m, lateral foot separation (nominal 0.200)
 collocation: {intervals: 10, scheme: hermite_simpson, degree: 5}
 cost: torque
-solver: {backend: jax, tol: 1.0e-8, max_iter: 500}
+solver: {backend: jax, tol: 1.0e-4, max_iter: 500}   # optimality 1e-4 (as C-FROST); feasibility 1e-8
 chunk: 121
 warm_start: generic
 output: runs/digit_library

@@ -19,14 +19,10 @@ Notation:
   output velocities off the Bezier derivative by O(h^2)).
 
 Holonomic constraints (stance foot, loops) are enforced at the acceleration level at every
-node, with the dynamics M a + h = B u + J_c^T lam_c + J_l^T lam_l. At the velocity level they
-hold at the first node through the impact rows (J v+ = 0 for the new stance foot and every
-loop). At the position level the stance foot is pinned at the origin (x, y); its height and
-orientation at the first node follow from the guard at the last node by periodicity, and the
-loops' closure at the first node follows from the loop velocities of both legs, their
-accelerations and periodicity (to the scheme's order: imposing it too leaves the equality
-Jacobian with singular values ~1e-9, one per pair of mirrored loops, and IPOPT's multipliers
-unbounded). The loop residual of a solution is reported, and the sim map projects it away.
+node, with the dynamics M a + h = B u + J_c^T lam_c + J_l^T lam_l; at the position level the
+stance foot is pinned at the origin (x, y) and the loops are closed at the first node; the
+foot's height and orientation at the first node follow from the guard at the last node by
+periodicity (imposing both would repeat constraints).
 """
 
 from __future__ import annotations
@@ -145,7 +141,21 @@ class GaitProblem:
         self.site_st = opt.site_id(self.stance.site)
         self.site_sw = opt.site_id(self.swing.site)
         self.planar = robot.base == "planar"
+        self.loop_rows0 = self._stance_loop_rows()
         self.nlp = self._build_nlp()
+
+    def _stance_loop_rows(self) -> np.ndarray:
+        """Rows of the loop residual that belong to the stance leg (closed at the first node;
+        closing the swing leg's too would repeat them: the stance leg's loops, integrated over
+        the step and relabelled, are the swing leg's at the next step's start)."""
+        opt, rows, r = self.robot.opt, [], 0
+        for lp in opt.loops:
+            n = 3 if lp.kind == "connect" else 1
+            names = (lp.name, opt.body_names[lp.body1], opt.body_names[lp.body2])
+            if any(nm.startswith(self.config.stance) for nm in names):
+                rows += list(range(r, r + n))
+            r += n
+        return np.array(rows if rows else range(r), dtype=int)
 
     # ---- targets ----------------------------------------------------------------------
     def targets(self, step_length, speed, step_width=None, clearance=None) -> jnp.ndarray:
@@ -263,11 +273,14 @@ class GaitProblem:
         qN, vN, aN, *_ = lay.split(wN)
         kin0 = hm.forward_kinematics(opt, q0)
         s0 = hm.all_sites(opt, kin0)
+        loops0 = loops_from_kinematics(opt.astype(q0.dtype), kin0)
         kinN = hm.forward_kinematics(opt, qN)
         sN = hm.all_sites(opt, kinN)
         M = self.config.degree
-        # start: stance foot pinned at the origin (horizontally), on the manifold
+        # start: stance foot pinned at the origin (horizontally), loops closed, on the manifold
         pin = s0.pos[self.site_st][:1] if self.planar else s0.pos[self.site_st][:2]
+        # the stance leg's loops; the swing leg's follow by integration and periodicity
+        loops0 = loops0.residual[self.loop_rows0]
         y0 = q0[self.out_idx] - alpha[:, 0]
         dy0 = T * v0[self.out_idx] - M * (alpha[:, 1] - alpha[:, 0])
         vc_N = T**2 * aN[self.out_idx] - bz.bezier(alpha, 1.0, 2)
@@ -293,7 +306,7 @@ class GaitProblem:
         )
         keep = np.setdiff1d(np.arange(lay.n), hybrid.horizontal_base(robot))
         period = (q0 - S @ qN)[keep]
-        rest = jnp.concatenate([pin, y0, dy0, vc_N, *guard, imp, period,
+        rest = jnp.concatenate([pin, loops0, y0, dy0, vc_N, *guard, imp, period,
                                 (T * speed - L)[None]])  # fmt: skip
         imp_cone = hybrid.wrench_cone(Lam[: len(self.rows_sw)], self.swing, self.mu)
         return rest, imp_cone
@@ -467,10 +480,9 @@ class GaitProblem:
         xl1, xu1 = self._node_bounds()
         xl = np.tile(xl1, (N, nodes))
         xu = np.tile(xu1, (N, nodes))
-        xlN, xuN = xl1, xu1
-        gl = np.concatenate([[self.config.T_min], np.full(self.n_alpha, -INF), xlN,
+        gl = np.concatenate([[self.config.T_min], np.full(self.n_alpha, -INF), xl1,
                              np.full(self.n_imp, -INF)])  # fmt: skip
-        gu = np.concatenate([[self.config.T_max], np.full(self.n_alpha, INF), xuN,
+        gu = np.concatenate([[self.config.T_max], np.full(self.n_alpha, INF), xu1,
                              np.full(self.n_imp, INF)])  # fmt: skip
         link_g = tuple(range(1 + self.n_alpha, 1 + self.n_alpha + nw))
         return StageNLP(

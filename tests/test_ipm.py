@@ -1,0 +1,85 @@
+"""The batched JAX interior-point solver against IPOPT (the reference) on five-link gaits:
+same objective and status, its KKT solve against a dense solve, a NaN guess isolated to its
+own point, batch results independent of the batch."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess
+from hzdjax.solver import Status, kkt
+from hzdjax.solver.ipm import IpmOptions, IpmSolver
+
+N_INTERVALS = 12  # as tests/test_gait.py: the compiled derivative blocks are shared (cache)
+OBJ_RTOL = 1e-6  # the issue's agreement target for the same local solution
+FEAS_TOL = 1e-8
+POINTS = [(0.4, 0.8), (0.3, 0.6)]
+
+
+@pytest.fixture(scope="module")
+def prob(fivelink):
+    return GaitProblem(fivelink, GaitConfig(n_intervals=N_INTERVALS))
+
+
+@pytest.fixture(scope="module")
+def batch(prob):
+    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in POINTS])
+    Z0 = np.stack([generic_guess(prob, p) for p in P])
+    bad = Z0[0].copy()
+    bad[5] = np.nan  # a NaN in the guess: that point alone ends non-finite
+    return np.concatenate([Z0, bad[None]]), np.concatenate([P, P[:1]])
+
+
+@pytest.fixture(scope="module")
+def ipm_solutions(prob, batch):
+    solver = IpmSolver(prob.nlp, batch[1][0], IpmOptions(max_iter=200))
+    return solver, solver.solve_batch(*batch)
+
+
+@pytest.fixture(scope="module")
+def ipopt_solutions(prob, batch):
+    from hzdjax.solver.ipopt import IpoptSolver
+
+    s = IpoptSolver(prob.nlp, batch[1][0])
+    return [s.solve(z, p) for z, p in zip(batch[0][:-1], batch[1][:-1], strict=True)]
+
+
+def test_same_optimum_as_ipopt(ipm_solutions, ipopt_solutions):
+    _, sols = ipm_solutions
+    for ours, ref in zip(sols, ipopt_solutions, strict=False):
+        assert ref.status == Status.CONVERGED
+        assert ours.status == Status.CONVERGED, ours.message
+        assert ours.max_violation <= FEAS_TOL
+        assert abs(ours.objective - ref.objective) <= OBJ_RTOL * abs(ref.objective)
+        assert ours.iterations < 200
+
+
+def test_nan_guess_is_isolated(ipm_solutions):
+    _, sols = ipm_solutions
+    assert sols[-1].status == Status.NON_FINITE
+    assert all(s.status == Status.CONVERGED for s in sols[:-1])
+
+
+def test_batch_independent(prob, batch, ipm_solutions):
+    """A point solved alone (batch of one) gives the batch's answer: deterministic."""
+    solver, sols = ipm_solutions
+    one = solver.solve_batch(batch[0][1:2], batch[1][1:2], chunk=len(batch[0]))[0]
+    assert one.iterations == sols[1].iterations
+    np.testing.assert_allclose(one.z, sols[1].z, rtol=0, atol=1e-12)
+
+
+def test_kkt_solve_matches_dense(prob, batch):
+    nlp = prob.nlp
+    rng = np.random.default_rng(3)
+    z = jnp.asarray(batch[0][0])
+    y = jnp.asarray(rng.normal(size=nlp.m))
+    blk = nlp.blocks_jit(z, y, 1.0, jnp.asarray(batch[1][0]), hessian=True)
+    zd = jnp.asarray(rng.uniform(0.1, 1.0, nlp.n))
+    dd = jnp.asarray(rng.uniform(1e-3, 1.0, nlp.m))
+    K = kkt.dense(nlp, blk, zd, dd)
+    assert np.abs(K - K.T).max() < 1e-10
+    r = rng.normal(size=nlp.n + nlp.m)
+    u = np.asarray(kkt.solve(nlp, kkt.factor(nlp, kkt.assemble(nlp, blk, zd, dd)), jnp.asarray(r)))
+    np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
