@@ -102,7 +102,8 @@ def main(argv=None) -> int:
     ap.add_argument("--step", type=float, default=0.3)
     ap.add_argument("--speed", type=float, default=0.6)
     ap.add_argument("--intervals", type=int, default=10)
-    ap.add_argument("--tol", type=float, default=1e-8)
+    ap.add_argument("--tol", type=float, default=1e-8, help="optimality tolerance")
+    ap.add_argument("--constr-viol-tol", type=float, default=1e-8)
     ap.add_argument("--max-iter", type=int, default=1000)
     ap.add_argument("--print-level", type=int, default=0)
     ap.add_argument(
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     z0 = generic_guess(prob, p)
     t_guess = time.perf_counter() - t0
-    solver = IpoptSolver(prob.nlp, p, IpoptOptions(tol=args.tol, constr_viol_tol=args.tol,
+    solver = IpoptSolver(prob.nlp, p, IpoptOptions(tol=args.tol, constr_viol_tol=args.constr_viol_tol,
                                                    max_iter=args.max_iter,
                                                    print_level=args.print_level,
                                                    extra=_options(args.ipopt_option)))  # fmt: skip
