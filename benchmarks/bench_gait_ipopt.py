@@ -122,7 +122,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     z0 = generic_guess(prob, p)
     t_guess = time.perf_counter() - t0
-    solver = IpoptSolver(prob.nlp, p, IpoptOptions(tol=args.tol, constr_viol_tol=args.constr_viol_tol,
+    cvt = args.constr_viol_tol
+    solver = IpoptSolver(prob.nlp, p, IpoptOptions(tol=args.tol, constr_viol_tol=cvt,
                                                    max_iter=args.max_iter,
                                                    print_level=args.print_level,
                                                    extra=_options(args.ipopt_option)))  # fmt: skip
