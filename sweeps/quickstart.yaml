@@ -1,4 +1,4 @@
-# The first sweep: the planar five-link walker, 3 x 3 gaits (a few minutes on a 2-core CPU,
+# The first sweep: the planar five-link walker, 3 x 3 gaits (about 6 minutes on a busy 2-core CPU,
 # most of it JIT compilation). Run: hzdjax sweep sweeps/quickstart.yaml
 robot: fivelink
 grid:                         # the Cartesian product, first axis slowest
@@ -6,7 +6,7 @@ grid:                         # the Cartesian product, first axis slowest
   speed: {linspace: [0.5, 0.8, 3]}          # m/s
 collocation: {intervals: 10, scheme: hermite_simpson, degree: 5}
 cost: torque
-solver: {backend: ipopt, tol: 1.0e-8, max_iter: 500}
-chunk: 3
+solver: {backend: jax, tol: 1.0e-8, max_iter: 500}   # our batched solver; ipopt needs cyipopt
+chunk: 9                      # the whole grid in one batched solve
 warm_start: generic
 output: runs/quickstart
