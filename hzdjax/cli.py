@@ -3,6 +3,9 @@
     hzdjax check [ROBOT] [--states N]     JAX dynamics vs MuJoCo on random states
     hzdjax sweep CONFIG [--out DIR] [--resume] [--backend jax|ipopt] [--chunk N]
                                           solve a grid of gaits, write the gait library
+    hzdjax validate DIR [--steps N] [--perturb SPEC ...] [--phase time|state]
+                                          roll out the library's converged gaits in MJX,
+                                          write validation.csv and heatmaps
     hzdjax info DIR                       summary of a sweep folder
 
 Exit status: 0 on success (a sweep that ran, even with infeasible points), 2 on bad input
@@ -73,6 +76,26 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _cmd_validate(args) -> int:
+    from hzdjax.sim.validate import validate
+
+    perts = args.perturb or ["none"]
+    v = validate(args.dir, steps=args.steps, perturbations=perts, phase=args.phase)
+    rate = f"{100 * v.pass_rate:.1f} %" if v.rows else "n/a"
+    n_pass = sum(r["passed"] for r in v.rows)
+    print(f"validated {v.n_validated} of {v.n_gaits} gaits (converged) x {len(perts)} "
+          f"perturbations, {args.steps} steps, phase {args.phase}")  # fmt: skip
+    print(f"{'perturbation':<32}{'rows':>6}{'passed':>8}{'pass rate':>11}")
+    for p in perts:
+        rs = [r for r in v.rows if r["perturbation"] == p.strip()]
+        k = sum(r["passed"] for r in rs)
+        pr = f"{100 * k / len(rs):.1f} %" if rs else "n/a"
+        print(f"{p.strip():<32}{len(rs):>6}{k:>8}{pr:>11}")
+    print(f"{'all':<32}{len(v.rows):>6}{n_pass:>8}{rate:>11}")
+    print("wrote " + ", ".join(str(f) for f in v.files))
+    return 0
+
+
 def _cmd_info(args) -> int:
     from hzdjax.library import info
 
@@ -102,6 +125,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", choices=("jax", "ipopt"), help="override solver.backend")
     s.add_argument("--chunk", type=int, help="override chunk (gaits per chunk)")
     s.set_defaults(func=_cmd_sweep)
+    v = sub.add_parser("validate", help="roll out the library's converged gaits in MJX")
+    v.add_argument("dir", help="sweep output folder (holding library.h5)")
+    v.add_argument("--steps", type=int, default=20, help="steps each gait must walk")
+    v.add_argument(
+        "--perturb",
+        nargs="+",
+        action="extend",
+        metavar="SPEC",
+        help="none (default), push:FX,FY,FZ@T:DURATION, mass:SCALE, friction:SCALE",
+    )
+    v.add_argument("--phase", choices=("time", "state"), default="state", help="controller phase")
+    v.set_defaults(func=_cmd_validate)
     i = sub.add_parser("info", help="summary of a sweep folder (library, status, files)")
     i.add_argument("dir", help="sweep output folder")
     i.set_defaults(func=_cmd_info)

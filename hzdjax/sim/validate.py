@@ -1,0 +1,284 @@
+"""Validation of a gait library in simulation: every converged gait of ``DIR/library.h5``
+under a list of perturbations, in one batched MJX call, its metrics against the gait's
+targets, written to ``DIR/validation.csv`` (one row per gait and perturbation) and heatmaps
+``DIR/heatmap_pass_rate.png`` and ``DIR/heatmap_speed_error.png`` over the first two axes.
+
+Perturbation specs (the command line's ``--perturb``):
+
+    none                        no perturbation
+    push:FX,FY,FZ@T:DURATION    world force (N) on the torso from T (s) for DURATION (s)
+    mass:SCALE                  torso mass and inertia scaled (> 0)
+    friction:SCALE              sliding friction scaled (> 0)
+
+A rollout lasts ``steps * T * 1.5`` (T the longest step duration of the validated gaits);
+a row passes when the walker took ``steps`` steps before any fall and its mean speed is
+within the metrics' tolerance (10 %) of the target (:class:`hzdjax.sim.metrics.Metrics`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+
+from hzdjax.errors import ConfigError, HzdError
+
+VALIDATION = "validation.csv"
+HEATMAPS = ("pass_rate", "speed_error")
+DURATION_FACTOR = 1.5  # rollout length per step, in units of T (state-phase steps are longer)
+METRIC_COLUMNS = (
+    "survived_steps",
+    "mean_speed",
+    "speed_error",
+    "step_length_error",
+    "rms_tracking",
+    "saturated_fraction",
+    "slip",
+    "passed",
+)
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_PUSH = re.compile(rf"push:({_NUM}),({_NUM}),({_NUM})@({_NUM}):({_NUM})")
+_SCALE = re.compile(rf"(mass|friction):({_NUM})")
+SPEC_HELP = "none, push:FX,FY,FZ@T:DURATION, mass:SCALE or friction:SCALE"
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """A parsed perturbation spec (keyword arguments of :func:`hzdjax.sim.rollout.nominal`)."""
+
+    text: str
+    kw: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class Validation:
+    csv: Path
+    heatmaps: tuple  # paths
+    n_gaits: int  # gaits in the library
+    n_validated: int  # converged gaits rolled out
+    rows: list  # dicts, as in the csv
+
+    @property
+    def files(self) -> tuple:
+        return (self.csv, *self.heatmaps)
+
+    @property
+    def pass_rate(self) -> float:
+        return float(np.mean([r["passed"] for r in self.rows])) if self.rows else float("nan")
+
+
+def parse_perturbation(text: str, field: str = "--perturb") -> Spec:
+    """One spec -> :class:`Spec`; a bad one -> ConfigError naming ``field`` and the value."""
+    s = str(text).strip()
+
+    def bad(why: str):
+        return ConfigError(None, field, f"{text!r}: {why} (specs: {SPEC_HELP})")
+
+    if s == "none":
+        return Spec(s, {})
+    if s.startswith("push"):
+        m = _PUSH.fullmatch(s)
+        if m is None:
+            raise bad("not push:FX,FY,FZ@T:DURATION (numbers: N, s, s)")
+        fx, fy, fz, t, dt = (float(x) for x in m.groups())
+        if t < 0 or dt <= 0:
+            raise bad("start must be >= 0 s and duration > 0 s")
+        return Spec(s, {"push": [fx, fy, fz], "push_start": t, "push_duration": dt})
+    m = _SCALE.fullmatch(s)
+    if m is not None:
+        scale = float(m.group(2))
+        if not np.isfinite(scale) or scale <= 0:
+            raise bad("scale must be > 0")
+        return Spec(s, {f"{m.group(1)}_scale": scale})
+    raise bad("unknown perturbation")
+
+
+def parse_perturbations(specs, field: str = "--perturb") -> list[Spec]:
+    out = [parse_perturbation(t, field) for t in specs]
+    if not out:
+        raise ConfigError(None, field, "no perturbation given")
+    seen = set()
+    for p in out:
+        if p.text in seen:
+            raise ConfigError(None, field, f"{p.text!r} given twice")
+        seen.add(p.text)
+    return out
+
+
+def _problem(lib):
+    """Robot and GaitProblem of the library's (resolved) sweep config."""
+    import yaml
+
+    from hzdjax.sweep.config import SweepConfig
+    from hzdjax.sweep.runner import prepare
+
+    cfg = SweepConfig.model_validate(yaml.safe_load(lib.attrs["config"]))
+    cfg._file = lib.path
+    s = prepare(cfg)
+    return s.robot, s.problem
+
+
+def _load_gaits(path: Path, idx) -> list:
+    import h5py
+
+    from hzdjax.collocation import Gait
+
+    gaits = []
+    with h5py.File(path, "r") as f:
+        for i in idx:
+            g = f["gaits"][f"g{i:05d}"]
+            a = lambda k, g=g: np.asarray(g[k], dtype=float)
+            gaits.append(
+                Gait(t=a("time"), q=a("opt/q"), v=a("opt/v"), a=a("opt/a"), u=a("opt/u"),
+                     lam_c=a("opt/lam_c"), lam_l=a("opt/lam_l"), T=float(g.attrs["T"]),
+                     alpha=a("alpha"), impulse=a("impulse"))
+            )  # fmt: skip
+    return gaits
+
+
+def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "state") -> Validation:
+    """Roll out every converged gait of ``folder``'s library under ``perturbations`` (specs)
+    for ``steps`` steps; write validation.csv and the heatmaps (atomically)."""
+    import hzdjax
+
+    d = Path(folder)
+    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
+        raise ConfigError(None, "--steps", f"{steps!r}: need an integer >= 1")
+    if phase not in ("time", "state"):
+        raise ConfigError(None, "--phase", f"{phase!r}: time or state")
+    specs = parse_perturbations(perturbations)
+    if not d.is_dir():
+        raise HzdError(d, "validate", "not a folder" if d.exists() else "folder not found")
+    from hzdjax.library import GaitLibrary
+
+    hzdjax.enable_compilation_cache()
+    lib = GaitLibrary.load(d)
+    idx = np.flatnonzero(lib.table["status"] == "converged")
+    rows = []
+    if len(idx):
+        m = _simulate(lib, idx, specs, int(steps), phase)
+        for a, i in enumerate(idx):
+            t = lib.table[i]
+            for b, sp in enumerate(specs):
+                row = {"gait": f"g{i:05d}", **{k: float(t[k]) for k in lib.axes}}
+                row["perturbation"] = sp.text
+                row |= {
+                    "survived_steps": int(m.steps[a, b]),
+                    "mean_speed": float(m.speed[a, b]),
+                    "speed_error": float(m.speed_error[a, b]),
+                    "step_length_error": float(m.step_length_error[a, b]),
+                    "rms_tracking": float(m.tracking_rms[a, b]),
+                    "saturated_fraction": float(m.saturation[a, b]),
+                    "slip": float(m.slip[a, b]),
+                    "passed": bool(m.passed[a, b]),
+                }
+                rows.append(row)
+    from hzdjax.sweep.runner import write_atomic
+
+    path = d / VALIDATION
+    text = _csv(list(lib.axes), rows)
+    write_atomic(path, lambda f: f.write(text.encode()))
+    maps = write_heatmaps(d, lib, rows, specs)
+    return Validation(path, tuple(maps), len(lib), len(idx), rows)
+
+
+def validate_library(folder, steps: int = 20, perturbations=("none",),
+                     phase: str = "state") -> Path:  # fmt: skip
+    """:func:`validate`; returns the path of validation.csv."""
+    return validate(folder, steps, perturbations, phase).csv
+
+
+def _simulate(lib, idx, specs, steps: int, phase: str):
+    """Metrics (numpy, (n_gaits, n_perts)) of one batched MJX call."""
+    import jax
+    import jax.numpy as jnp
+
+    from hzdjax.sim import rollout as ro
+    from hzdjax.sim.control import ControlConfig, control_params
+    from hzdjax.sim.initial import initial_state
+    from hzdjax.sim.metrics import batch_metrics
+
+    robot, prob = _problem(lib)
+    gaits = _load_gaits(lib.path, idx)
+    sx = ro.setup(robot, ControlConfig(phase=phase))
+    params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in gaits])
+    starts = [initial_state(robot, g) for g in gaits]
+    qpos = jnp.asarray(np.stack([s.qpos for s in starts]))
+    qvel = jnp.asarray(np.stack([s.qvel for s in starts]))
+    perts = ro.stack([ro.nominal(robot, **sp.kw) for sp in specs])
+    duration = steps * float(max(g.T for g in gaits)) * DURATION_FACTOR
+    out = ro.make_rollout(sx, duration)(params, qpos, qvel, perts)
+    t = lib.table[idx]
+    m = batch_metrics(out, jnp.asarray(t["step_length"]), jnp.asarray(t["speed"]), steps)
+    return jax.tree.map(np.asarray, m)
+
+
+def _csv(axes, rows) -> str:
+    cols = ["gait", *axes, "perturbation", *METRIC_COLUMNS]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([repr(r[c]) if isinstance(r[c], float) else r[c] for c in cols])
+    return buf.getvalue()
+
+
+def write_heatmaps(out: Path, lib, rows, specs) -> list[Path]:
+    """heatmap_pass_rate.png (fraction of the perturbations passed) and
+    heatmap_speed_error.png (relative speed error under the first perturbation) over the
+    first two axes (rows: the first axis, columns: the second), as the library's heatmaps:
+    further axes at their middle value, blank where no gait was validated."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from hzdjax.sweep.runner import write_atomic
+
+    names, values = list(lib.axes), list(lib.axes.values())
+    shape = lib.shape
+    N = len(lib)
+    rate, serr = np.full(N, np.nan), np.full(N, np.nan)
+    first = specs[0].text
+    by_gait: dict = {}
+    for r in rows:
+        by_gait.setdefault(int(r["gait"][1:]), []).append(r)
+    for i, rs in by_gait.items():
+        rate[i] = np.mean([r["passed"] for r in rs])
+        serr[i] = next(r["speed_error"] for r in rs if r["perturbation"] == first)
+    sl = tuple(slice(None) if a < 2 else n // 2 for a, n in enumerate(shape))
+    note = ", ".join(f"{names[a]} = {values[a][n // 2]:g}" for a, n in enumerate(shape) if a >= 2)
+    note = f" at {note} (middle slice)" if note else ""
+    paths = []
+    for what, vals in (("pass_rate", rate), ("speed_error", serr)):
+        vals = vals.reshape(shape)[sl].reshape(shape[0], -1)
+        fig = Figure(figsize=(5.5, 4.2))
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
+        if what == "pass_rate":
+            kw = {"cmap": "RdYlGn", "vmin": 0.0, "vmax": 1.0}
+            title = f"pass rate (over {len(specs)} perturbation{'s' * (len(specs) > 1)})"
+        else:
+            finite = vals[np.isfinite(vals)]
+            lim = max(float(np.abs(finite).max()) if finite.size else 0.0, 0.1)
+            kw = {"cmap": "RdBu_r", "vmin": -lim, "vmax": lim}
+            title = f"speed error (relative, {first})"
+        im = ax.imshow(vals, origin="lower", aspect="auto", **kw)
+        fig.colorbar(im, ax=ax)
+        ax.set_yticks(range(shape[0]), [f"{x:g}" for x in values[0]])
+        ax.set_ylabel(names[0])
+        if len(shape) > 1:
+            ax.set_xticks(range(shape[1]), [f"{x:g}" for x in values[1]], rotation=45)
+            ax.set_xlabel(names[1])
+        else:
+            ax.set_xticks([])
+        ax.set_title(f"{title}{note}", fontsize=9)
+        fig.tight_layout()
+        path = out / f"heatmap_{what}.png"
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100)
+        write_atomic(path, lambda f, b=buf: f.write(b.getvalue()))
+        paths.append(path)
+    return paths
