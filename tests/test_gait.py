@@ -166,7 +166,9 @@ def test_infeasible_target_reported(prob, solver):
     from hzdjax.solver.ipopt import IpoptOptions
 
     p = prob.targets(2.0, 1.0)
-    sol = solver.solve(generic_guess(prob, p), p, IpoptOptions(max_iter=500))
+    # at 0.7 m/s IPOPT stops as locally infeasible after ~410 iterations; at 1.0 m/s its
+    # path is round-off sensitive (it can wander to the iteration limit instead)
+    sol = solver.solve(generic_guess(prob, p), p, IpoptOptions(max_iter=1000))
     assert sol.status not in (Status.CONVERGED, Status.ACCEPTABLE)
     assert sol.status == Status.INFEASIBLE, sol.message
     assert sol.max_violation > 1e-3
