@@ -165,7 +165,7 @@ def test_infeasible_target_reported(prob, solver):
     from hzdjax.solver import Status
     from hzdjax.solver.ipopt import IpoptOptions
 
-    p = prob.targets(2.0, 1.0)
+    p = prob.targets(2.0, 0.7)
     # at 0.7 m/s IPOPT stops as locally infeasible after ~410 iterations; at 1.0 m/s its
     # path is round-off sensitive (it can wander to the iteration limit instead)
     sol = solver.solve(generic_guess(prob, p), p, IpoptOptions(max_iter=1000))
