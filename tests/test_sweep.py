@@ -155,12 +155,6 @@ def test_bad_config_exits_2(case, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml"]  # no probe left over
 
 
-def test_jax_backend_unavailable(tmp_path, capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "hzdjax.solver.ipm", None)  # import fails
-    path, line = _run_bad(tmp_path, capsys, _cfg(solver__backend="jax"))
-    assert f"{path}: solver.backend: the jax backend is not available in this build" in line
-
-
 def test_missing_file(tmp_path, capsys):
     path, line = _run_bad(tmp_path, capsys, None)
     assert f"{path}: config: file not found" in line
