@@ -228,14 +228,9 @@ def write_heatmaps(out: Path, grid, rows) -> list[Path]:
     from matplotlib.figure import Figure
 
     from hzdjax.solver.results import Status
-    from hzdjax.sweep.runner import write_atomic
 
     shape = grid.shape
-    sl = tuple(slice(None) if a < 2 else n // 2 for a, n in enumerate(shape))
-    note = ", ".join(
-        f"{grid.names[a]} = {grid.values[a][n // 2]:g}" for a, n in enumerate(shape) if a >= 2
-    )
-    note = f" at {note} (middle slice)" if note else ""
+    sl, note = middle_slice(grid.names, grid.values, shape)
     words = [st.word for st in Status]
     paths = []
     for what in HEATMAPS:
@@ -258,22 +253,40 @@ def write_heatmaps(out: Path, grid, rows) -> list[Path]:
         cb = fig.colorbar(im, ax=ax)
         if what == "status":
             cb.set_ticks(range(len(words)), labels=words)
-        ax.set_yticks(range(shape[0]), [f"{x:g}" for x in grid.values[0]])
-        ax.set_ylabel(grid.names[0])
-        if len(shape) > 1:
-            ax.set_xticks(range(shape[1]), [f"{x:g}" for x in grid.values[1]], rotation=45)
-            ax.set_xlabel(grid.names[1])
-        else:
-            ax.set_xticks([])
         unit = {"peak_torque": " (Nm)", "cost": " (objective)"}.get(what, "")
-        ax.set_title(f"{what.replace('_', ' ')}{unit}{note}", fontsize=9)
-        fig.tight_layout()
-        path = out / f"heatmap_{what}.png"
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100)
-        write_atomic(path, lambda f, b=buf: f.write(b.getvalue()))
-        paths.append(path)
+        title = f"{what.replace('_', ' ')}{unit}{note}"
+        paths.append(
+            save_heatmap(fig, ax, grid.names, grid.values, title, out / f"heatmap_{what}.png")
+        )
     return paths
+
+
+def middle_slice(names, values, shape):
+    """Index of the first two grid axes' plane at the middle of the others, and the title
+    note that says so."""
+    sl = tuple(slice(None) if a < 2 else n // 2 for a, n in enumerate(shape))
+    note = ", ".join(f"{names[a]} = {values[a][n // 2]:g}" for a, n in enumerate(shape) if a >= 2)
+    return sl, (f" at {note} (middle slice)" if note else "")
+
+
+def save_heatmap(fig, ax, names, values, title, path):
+    """Label a grid heatmap's axes (rows: the first axis, columns: the second), title it and
+    write the PNG atomically; returns the path."""
+    from hzdjax.sweep.runner import write_atomic
+
+    ax.set_yticks(range(len(values[0])), [f"{x:g}" for x in values[0]])
+    ax.set_ylabel(names[0])
+    if len(names) > 1:
+        ax.set_xticks(range(len(values[1])), [f"{x:g}" for x in values[1]], rotation=45)
+        ax.set_xlabel(names[1])
+    else:
+        ax.set_xticks([])
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    write_atomic(path, lambda f: f.write(buf.getvalue()))
+    return path
 
 
 # ---- reading ----------------------------------------------------------------------------

@@ -235,7 +235,7 @@ def write_heatmaps(out: Path, lib, rows, specs) -> list[Path]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from hzdjax.sweep.runner import write_atomic
+    from hzdjax.library import middle_slice, save_heatmap
 
     names, values = list(lib.axes), list(lib.axes.values())
     shape = lib.shape
@@ -248,9 +248,7 @@ def write_heatmaps(out: Path, lib, rows, specs) -> list[Path]:
     for i, rs in by_gait.items():
         rate[i] = np.mean([r["passed"] for r in rs])
         serr[i] = next(r["speed_error"] for r in rs if r["perturbation"] == first)
-    sl = tuple(slice(None) if a < 2 else n // 2 for a, n in enumerate(shape))
-    note = ", ".join(f"{names[a]} = {values[a][n // 2]:g}" for a, n in enumerate(shape) if a >= 2)
-    note = f" at {note} (middle slice)" if note else ""
+    sl, note = middle_slice(names, values, shape)
     paths = []
     for what, vals in (("pass_rate", rate), ("speed_error", serr)):
         vals = vals.reshape(shape)[sl].reshape(shape[0], -1)
@@ -267,18 +265,6 @@ def write_heatmaps(out: Path, lib, rows, specs) -> list[Path]:
             title = f"speed error (relative, {first})"
         im = ax.imshow(vals, origin="lower", aspect="auto", **kw)
         fig.colorbar(im, ax=ax)
-        ax.set_yticks(range(shape[0]), [f"{x:g}" for x in values[0]])
-        ax.set_ylabel(names[0])
-        if len(shape) > 1:
-            ax.set_xticks(range(shape[1]), [f"{x:g}" for x in values[1]], rotation=45)
-            ax.set_xlabel(names[1])
-        else:
-            ax.set_xticks([])
-        ax.set_title(f"{title}{note}", fontsize=9)
-        fig.tight_layout()
-        path = out / f"heatmap_{what}.png"
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100)
-        write_atomic(path, lambda f, b=buf: f.write(b.getvalue()))
-        paths.append(path)
+        paths.append(save_heatmap(fig, ax, names, values, f"{title}{note}",
+                                  out / f"heatmap_{what}.png"))  # fmt: skip
     return paths
