@@ -20,9 +20,18 @@ Notation:
 
 Holonomic constraints (stance foot, loops) are enforced at the acceleration level at every
 node, with the dynamics M a + h = B u + J_c^T lam_c + J_l^T lam_l; at the position level the
-stance foot is pinned at the origin (x, y) and the loops are closed at the first node; the
-foot's height and orientation at the first node follow from the guard at the last node by
-periodicity (imposing both would repeat constraints).
+stance foot is pinned at the origin (x, y); the foot's height and orientation at the first
+node follow from the guard at the last node by periodicity (imposing both would repeat
+constraints).
+
+The loop closures phi(q) = 0 (Achilles and toe rods) are written with Baumgarte
+stabilisation, phi'' + 2 w phi' + w^2 phi = 0 at every node (w = ``loop_omega``). Plain
+acceleration rows, phi'' = 0, leave phi = const a solution, so the position closure had to be
+imposed at one node; with the impact's J_l v+ = 0, the periodicity and the defects, that row
+is implied to first order (a near-dependent Jacobian, singular values ~1e-9 on Digit, and an
+optimiser that crawls along it). Stabilised, the loop residual over one step contracts by
+(1 + w T) exp(-w T) (about 0.04 for w = 10/s, T = 0.5 s) and the only periodic solution is
+phi = 0 to the scheme's order: no position row, no near-dependency.
 """
 
 from __future__ import annotations
@@ -68,6 +77,7 @@ class GaitConfig:
     T_max: float = 2.0
     outputs: tuple[str, ...] | None = None  # output joints (default: the actuated joints)
     stance: str = "left"
+    loop_omega: float = 10.0  # Baumgarte rate of the loop closures (1/s), see the module doc
 
     def __post_init__(self):
         if self.scheme not in ("hermite_simpson", "trapezoidal"):
@@ -78,6 +88,8 @@ class GaitConfig:
             raise ConfigError(None, "degree", f"Bezier degree must be >= 3, got {self.degree}")
         if self.cost not in ("torque", "cot"):
             raise ConfigError(None, "cost", f"unknown cost {self.cost!r} (torque or cot)")
+        if not self.loop_omega > 0:
+            raise ConfigError(None, "loop_omega", f"must be > 0 (1/s), got {self.loop_omega}")
 
 
 class Layout(NamedTuple):
@@ -141,21 +153,7 @@ class GaitProblem:
         self.site_st = opt.site_id(self.stance.site)
         self.site_sw = opt.site_id(self.swing.site)
         self.planar = robot.base == "planar"
-        self.loop_rows0 = self._stance_loop_rows()
         self.nlp = self._build_nlp()
-
-    def _stance_loop_rows(self) -> np.ndarray:
-        """Rows of the loop residual that belong to the stance leg (closed at the first node;
-        closing the swing leg's too would repeat them: the stance leg's loops, integrated over
-        the step and relabelled, are the swing leg's at the next step's start)."""
-        opt, rows, r = self.robot.opt, [], 0
-        for lp in opt.loops:
-            n = 3 if lp.kind == "connect" else 1
-            names = (lp.name, opt.body_names[lp.body1], opt.body_names[lp.body2])
-            if any(nm.startswith(self.config.stance) for nm in names):
-                rows += list(range(r, r + n))
-            r += n
-        return np.array(rows if rows else range(r), dtype=int)
 
     # ---- targets ----------------------------------------------------------------------
     def targets(self, step_length, speed, step_width=None, clearance=None) -> jnp.ndarray:
@@ -186,14 +184,16 @@ class GaitProblem:
         sites = hm.all_sites(optd, kin)
         Jc = sites.jac[self.site_st][self.rows_c]
         p_st, p_sw = sites.pos[self.site_st], sites.pos[self.site_sw]
-        Jl = loops_from_kinematics(optd, kin).jac
+        loops = loops_from_kinematics(optd, kin)
+        Jl = loops.jac
         dJc_v = point_bias_acc(bm, optd.site_body[self.site_st], p_st)[self.rows_c]
         dJl_v = loops_bias_acc(optd, kin, bm)
         B = jnp.asarray(robot.B, q.dtype)
         f = self.mg
         dyn = (tau_id - B @ (u * self.u_scale) - Jc.T @ (lc * f) - Jl.T @ (ll * f)) / f
         acc_c = Jc @ a + dJc_v
-        acc_l = Jl @ a + dJl_v
+        w_l = self.config.loop_omega
+        acc_l = Jl @ a + dJl_v + 2.0 * w_l * (Jl @ v) + w_l**2 * loops.residual
         eq = jnp.concatenate([dyn, acc_c, acc_l])
         cone = hybrid.wrench_cone(lc, self.stance, self.mu)
         ineq = jnp.concatenate([cone, p_sw[2:3], p_sw[2:3] - p[3]])
@@ -273,14 +273,11 @@ class GaitProblem:
         qN, vN, aN, *_ = lay.split(wN)
         kin0 = hm.forward_kinematics(opt, q0)
         s0 = hm.all_sites(opt, kin0)
-        loops0 = loops_from_kinematics(opt.astype(q0.dtype), kin0)
         kinN = hm.forward_kinematics(opt, qN)
         sN = hm.all_sites(opt, kinN)
         M = self.config.degree
-        # start: stance foot pinned at the origin (horizontally), loops closed, on the manifold
+        # start: stance foot pinned at the origin (horizontally), on the manifold
         pin = s0.pos[self.site_st][:1] if self.planar else s0.pos[self.site_st][:2]
-        # the stance leg's loops; the swing leg's follow by integration and periodicity
-        loops0 = loops0.residual[self.loop_rows0]
         y0 = q0[self.out_idx] - alpha[:, 0]
         dy0 = T * v0[self.out_idx] - M * (alpha[:, 1] - alpha[:, 0])
         vc_N = T**2 * aN[self.out_idx] - bz.bezier(alpha, 1.0, 2)
@@ -306,7 +303,7 @@ class GaitProblem:
         )
         keep = np.setdiff1d(np.arange(lay.n), hybrid.horizontal_base(robot))
         period = (q0 - S @ qN)[keep]
-        rest = jnp.concatenate([pin, loops0, y0, dy0, vc_N, *guard, imp, period,
+        rest = jnp.concatenate([pin, y0, dy0, vc_N, *guard, imp, period,
                                 (T * speed - L)[None]])  # fmt: skip
         imp_cone = hybrid.wrench_cone(Lam[: len(self.rows_sw)], self.swing, self.mu)
         return rest, imp_cone
