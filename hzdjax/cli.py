@@ -6,7 +6,12 @@
     hzdjax validate DIR [--steps N] [--perturb SPEC ...] [--phase time|state]
                                           roll out the library's converged gaits in MJX,
                                           write validation.csv and heatmaps
+    hzdjax simulate DIR [--speeds A:B] [--steps N] [--step-length L]
+                                          walk a speed ramp, switching the library's gaits
+                                          at each touchdown; write DIR/schedule.csv
     hzdjax info DIR                       summary of a sweep folder
+    hzdjax view DIR [--rrd FILE] [--spawn] [--gaits SELECTION]
+                                          Rerun recording of the gait grid (DIR/grid.rrd)
 
 Exit status: 0 on success (a sweep that ran, even with infeasible points), 2 on bad input
 (one line naming the file, field and problem), 1 on an internal failure, 130 when
@@ -96,10 +101,48 @@ def _cmd_validate(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    import numpy as np
+
+    from hzdjax.sim.schedule import parse_speeds, simulate_schedule
+
+    speeds = parse_speeds(args.speeds)
+    r = simulate_schedule(args.dir, speeds=speeds, steps=args.steps,
+                          step_length=args.step_length, phase=args.phase)  # fmt: skip
+    print(f"speed schedule {speeds[0]:g} -> {speeds[1]:g} m/s over {args.steps} steps "
+          f"(library {args.dir}, phase {args.phase})")  # fmt: skip
+    print(f"{'step':>4}" + "".join(f"{a:>13}" for a in r.axes) + f"{'T (s)':>8}"
+          f"{'measured':>10}{'error':>8}")  # fmt: skip
+    for k in range(len(r.T)):
+        meas = f"{r.speed[k]:.3f}" if np.isfinite(r.speed[k]) else "-"
+        err = f"{100 * r.speed_error[k]:+.1f}%" if np.isfinite(r.speed_error[k]) else "-"
+        print(f"{k:>4}" + "".join(f"{x:>13.3f}" for x in r.targets[k])
+              + f"{r.T[k]:>8.3f}{meas:>10}{err:>8}")  # fmt: skip
+    fell = "fell" if r.fell else "no fall"
+    verdict = "followed" if r.passed else "NOT followed"
+    print(f"walked {r.steps_walked}/{len(r.T)} steps ({fell}); schedule {verdict} "
+          f"(every step after the first within {r.tol:.0%} of its target)")  # fmt: skip
+    print(f"wrote {r.csv}")
+    return 0
+
+
 def _cmd_info(args) -> int:
     from hzdjax.library import info
 
     print(info(args.dir))
+    return 0
+
+
+def _cmd_view(args) -> int:
+    import hzdjax
+    from hzdjax.viz.rerun_log import spawn_viewer, write_recording
+
+    hzdjax.enable_compilation_cache()
+    t0 = time.perf_counter()
+    path = write_recording(args.dir, args.rrd, gaits=args.gaits)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB in {time.perf_counter() - t0:.1f} s)")
+    if args.spawn:
+        spawn_viewer(path)
     return 0
 
 
@@ -137,9 +180,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     v.add_argument("--phase", choices=("time", "state"), default="state", help="controller phase")
     v.set_defaults(func=_cmd_validate)
+    m = sub.add_parser("simulate", help="walk a speed schedule by switching library gaits")
+    m.add_argument("dir", help="sweep output folder (holding library.h5)")
+    m.add_argument("--speeds", default="0.3:0.8", metavar="A:B", help="ramp (m/s), first:last")
+    m.add_argument("--steps", type=int, default=10, help="steps of the ramp")
+    m.add_argument(
+        "--step-length",
+        type=float,
+        default=None,
+        help="held step length (m; default: the middle of the library's axis)",
+    )
+    m.add_argument("--phase", choices=("time", "state"), default="state", help="controller phase")
+    m.set_defaults(func=_cmd_simulate)
     i = sub.add_parser("info", help="summary of a sweep folder (library, status, files)")
     i.add_argument("dir", help="sweep output folder")
     i.set_defaults(func=_cmd_info)
+    w = sub.add_parser("view", help="write the Rerun recording of a library's gait grid")
+    w.add_argument("dir", help="sweep output folder (holding library.h5)")
+    w.add_argument("--rrd", metavar="FILE", help="recording to write (default: DIR/grid.rrd)")
+    w.add_argument("--spawn", action="store_true", help="then open it in the Rerun viewer")
+    w.add_argument(
+        "--gaits",
+        default="all",
+        metavar="SELECTION",
+        help="all (default), flat indices and ranges (0,3,5-8) or status=WORD[,WORD...]",
+    )
+    w.set_defaults(func=_cmd_view)
     return p
 
 

@@ -34,7 +34,9 @@
     * Point feet: a sphere of radius 0.015 m centred on each foot site. The floor plane is lowered
       by that radius (at z = -0.015) so that a foot touching the ground has its site at z = 0,
       i.e. the foot site behaves as a point foot on ground level z = 0. Contacts are the explicit
-      pairs foot sphere vs floor only (condim 3, friction 0.8); every geom has contype/conaffinity 0.
+      pairs foot sphere vs floor only (condim 3, friction 0.8, solref 0.004: a stiff contact, time
+      constant 4 ms, so a landing foot neither sinks nor slides much); every geom has contype/
+      conaffinity 0.
     * Damping 0, no springs, no joint friction: the model is conservative apart from contacts and
       joint limits.
 -->
@@ -105,9 +107,9 @@
 
   <contact>
     <pair name="left_foot_floor" geom1="left_foot" geom2="floor" condim="3"
-          friction="0.8 0.8 0.005 0.0001 0.0001"/>
+          friction="0.8 0.8 0.005 0.0001 0.0001" solref="0.004 1"/>
     <pair name="right_foot_floor" geom1="right_foot" geom2="floor" condim="3"
-          friction="0.8 0.8 0.005 0.0001 0.0001"/>
+          friction="0.8 0.8 0.005 0.0001 0.0001" solref="0.004 1"/>
   </contact>
 
   <actuator>

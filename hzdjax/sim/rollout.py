@@ -293,9 +293,17 @@ def _init_mjx(sx: SimSetup, m: mjx.Model, qpos, qvel):
     return d
 
 
+def step_params(params: ControlParams, steps) -> ControlParams:
+    """A schedule's parameters for step number ``steps`` (leaves (K, ...); the last one
+    holds after K steps)."""
+    return jax.tree.map(lambda a: a[jnp.minimum(steps, a.shape[0] - 1)], params)
+
+
 def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qvel0,
-                    pert: Perturbation, n_log: int, log_every: int) -> Rollout:  # fmt: skip
-    """One MJX rollout of n_log * log_every physics steps (jit/vmap-able)."""
+                    pert: Perturbation, n_log: int, log_every: int,
+                    scheduled: bool = False) -> Rollout:  # fmt: skip
+    """One MJX rollout of n_log * log_every physics steps (jit/vmap-able). ``scheduled``:
+    params carry a leading step axis and step k (counted in touchdowns) uses params[k]."""
     d = _init_mjx(sx, m, qpos0, qvel0 + pert.dqvel)
     cs = initial_control_state(qpos0.dtype)
     ob0 = sense_mjx(sx, d)
@@ -305,14 +313,16 @@ def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qv
     def physics(carry, i):
         d, cs, ev, smp = carry
         ob = sense_mjx(sx, d)
-        cs, ctrl, info = control(sx.ctl, params, cs, ob.sensed)
+        pr = step_params(params, cs.steps) if scheduled else params
+        cs, ctrl, info = control(sx.ctl, pr, cs, ob.sensed)
         ev = _record(ev, cs.steps, info.touchdown, ob, cs.stance)
         new = _sample(sx, ob, info, cs)
         smp = jax.tree.map(lambda a, b: jnp.where(i == 0, a, b), new, smp)
         d = d.replace(ctrl=ctrl, xfrc_applied=push_wrench(sx, pert, d.time, nbody))
         return (mjx.step(m, d), cs, ev, smp), None
 
-    shapes = jax.eval_shape(lambda: _sample_shape(sx, params, cs, ob0))
+    pr0 = step_params(params, 0) if scheduled else params
+    shapes = jax.eval_shape(lambda: _sample_shape(sx, pr0, cs, ob0))
     smp0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     def block(carry, _):
@@ -329,16 +339,18 @@ def _sample_shape(sx, params, cs, ob) -> Log:
     return _sample(sx, ob, info, cs)
 
 
-def make_rollout(sx: SimSetup, duration: float, log_dt: float = 0.01):
+def make_rollout(sx: SimSetup, duration: float, log_dt: float = 0.01, scheduled: bool = False):
     """A jitted batched rollout f(params, qpos0, qvel0, perts) -> Rollout with arrays
     (n_gaits, n_perts, ...): params/qpos0/qvel0 batched over gaits (axis 0), perturbations
-    (batched Perturbation) shared by every gait."""
+    (batched Perturbation) shared by every gait. ``scheduled``: each gait's params carry a
+    step axis after the gait axis (a schedule of gaits, see :func:`step_params`)."""
     log_every = max(1, round(log_dt / sx.timestep))
     n_log = int(np.ceil(duration / (log_every * sx.timestep)))
 
     def run(params, qpos0, qvel0, perts):
         models, axes = batched_model(sx, perts)
-        one = lambda m, pr, q, v, pe: rollout_mjx_one(sx, m, pr, q, v, pe, n_log, log_every)
+        one = lambda m, pr, q, v, pe: rollout_mjx_one(sx, m, pr, q, v, pe, n_log, log_every,
+                                                      scheduled)  # fmt: skip
         over_perts = jax.vmap(one, in_axes=(axes, None, None, None, 0))
         over_gaits = jax.vmap(over_perts, in_axes=(None, 0, 0, 0, None))
         return over_gaits(models, params, qpos0, qvel0, perts)

@@ -109,7 +109,7 @@ def parse_perturbations(specs, field: str = "--perturb") -> list[Spec]:
     return out
 
 
-def _problem(lib):
+def library_problem(lib):
     """Robot and GaitProblem of the library's (resolved) sweep config."""
     import yaml
 
@@ -122,7 +122,7 @@ def _problem(lib):
     return s.robot, s.problem
 
 
-def _load_gaits(path: Path, idx) -> list:
+def load_gaits(path: Path, idx) -> list:
     import h5py
 
     from hzdjax.collocation import Gait
@@ -202,8 +202,8 @@ def _simulate(lib, idx, specs, steps: int, phase: str):
     from hzdjax.sim.initial import initial_state
     from hzdjax.sim.metrics import batch_metrics
 
-    robot, prob = _problem(lib)
-    gaits = _load_gaits(lib.path, idx)
+    robot, prob = library_problem(lib)
+    gaits = load_gaits(lib.path, idx)
     sx = ro.setup(robot, ControlConfig(phase=phase))
     params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in gaits])
     starts = [initial_state(robot, g) for g in gaits]

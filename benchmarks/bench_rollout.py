@@ -1,0 +1,239 @@
+"""Closed-loop rollouts of a gait library: batched MJX on the accelerator against MuJoCo C in
+a pool of CPU processes, same controller, same gaits.
+
+    python benchmarks/bench_rollout.py LIBRARY_DIR [--steps 20] [--procs 16] [--all]
+        [--phase state] [--max-gaits N] [--out benchmarks/results/rollout-<robot>.json]
+
+MJX: one jitted call, ``vmap`` over the gaits of a ``lax.scan`` of ``mjx.step`` with the HZD
+output controller at every physics step (hzdjax.sim.rollout.make_rollout), timed with and
+without compilation. MuJoCo C: the gaits split over ``--procs`` processes (JAX on the CPU
+there); each process steps its gaits' MjData in lock step with ``mj_step`` and calls the same
+controller once per physics step, jitted and vmapped over its gaits, so the controller costs
+one dispatch per step and process rather than one per gait (the threading of
+``mujoco.rollout`` cannot run a feedback controller). Throughput: physics steps (all gaits)
+per second of wall time; the ratio MJX / C.
+
+The MJX rollouts' metrics (steps walked before a fall, speed error; hzdjax.sim.metrics) give
+the pass rate: a gait passes when it walks ``--steps`` steps with mean speed within 10 % of
+its target. Failures are listed with their reason (fell: when and after how many steps;
+slow / fast). By default the converged gaits are rolled out; ``--all`` takes every gait
+(throughput only means something for the gaits that walk: a fallen robot is cheap to step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import multiprocessing as mp
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _prepare(lib_dir: str, phase: str, take_all: bool, max_gaits: int | None):
+    """(robot, setup, params, qpos0, qvel0, table rows, gait indices, duration (s))."""
+    import jax.numpy as jnp
+
+    from hzdjax.library import GaitLibrary
+    from hzdjax.sim import rollout as ro
+    from hzdjax.sim.control import ControlConfig, control_params
+    from hzdjax.sim.initial import initial_state
+    from hzdjax.sim.validate import library_problem, load_gaits
+
+    lib = GaitLibrary.load(lib_dir)
+    ok = np.ones(len(lib), bool) if take_all else lib.table["status"] == "converged"
+    idx = np.flatnonzero(ok)[:max_gaits]
+    if len(idx) == 0:
+        raise SystemExit(f"{lib_dir}: no {'' if take_all else 'converged '}gaits to roll out")
+    robot, prob = library_problem(lib)
+    gaits = load_gaits(lib.path, idx)
+    sx = ro.setup(robot, ControlConfig(phase=phase))
+    params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in gaits])
+    starts = [initial_state(robot, g) for g in gaits]
+    qpos = jnp.asarray(np.stack([s.qpos for s in starts]))
+    qvel = jnp.asarray(np.stack([s.qvel for s in starts]))
+    return robot, sx, params, qpos, qvel, lib.table[idx], idx, gaits
+
+
+def run_mjx(lib_dir, phase, take_all, max_gaits, steps, duration_factor):
+    import jax
+    import jax.numpy as jnp
+
+    from hzdjax.sim import rollout as ro
+    from hzdjax.sim.metrics import batch_metrics
+
+    robot, sx, params, qpos, qvel, rows, idx, gaits = _prepare(lib_dir, phase, take_all,
+                                                               max_gaits)  # fmt: skip
+    duration = steps * float(max(g.T for g in gaits)) * duration_factor
+    perts = ro.stack([ro.nominal(robot)])
+    f = ro.make_rollout(sx, duration)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(f(params, qpos, qvel, perts))
+    t_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(f(params, qpos, qvel, perts))
+    t_run = time.perf_counter() - t0
+    m = batch_metrics(out, jnp.asarray(rows["step_length"]), jnp.asarray(rows["speed"]), steps)
+    m = jax.tree.map(lambda a: np.asarray(a)[:, 0], m)
+    n_phys = int(out.log.t.shape[2]) * max(1, round(0.01 / sx.timestep))
+    mem = None
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+        mem = stats.get("peak_bytes_in_use")
+    except Exception:  # noqa: BLE001 - not every backend reports memory
+        pass
+    return {
+        "gaits": len(idx), "physics_steps_per_gait": n_phys, "duration_s": duration,
+        "timestep_s": sx.timestep, "wall_first_s": t_first, "wall_s": t_run,
+        "compile_s": t_first - t_run, "steps_per_s": len(idx) * n_phys / t_run,
+        "peak_device_bytes": mem, "metrics": m, "rows": rows, "idx": idx,
+    }  # fmt: skip
+
+
+def _c_worker(job):
+    """One process: its gaits stepped in lock step on MuJoCo C, the controller vmapped."""
+    lib_dir, phase, take_all, max_gaits, part, n_parts, n_phys = job
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+
+    from hzdjax.sim import rollout as ro
+    from hzdjax.sim.control import control, initial_control_state
+
+    robot, sx, params, qpos, qvel, rows, idx, gaits = _prepare(lib_dir, phase, take_all,
+                                                               max_gaits)  # fmt: skip
+    mine = np.array_split(np.arange(len(idx)), n_parts)[part]
+    if len(mine) == 0:
+        return {"gaits": 0, "steps": 0, "wall_s": 0.0, "compile_s": 0.0, "touchdowns": []}
+    params = jax.tree.map(lambda a: a[mine], params)
+    ctl = jax.jit(jax.vmap(lambda p, cs, s: control(sx.ctl, p, cs, s)))
+    m = robot.sim_mj
+    datas = []
+    for k in mine:
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:] = np.asarray(qpos[k]), np.asarray(qvel[k])
+        mujoco.mj_forward(m, d)
+        datas.append(d)
+    cs = jax.tree.map(lambda a: jnp.stack([a] * len(mine)), initial_control_state())
+
+    def sensed():
+        obs = [ro.sense_c(sx, m, d).sensed for d in datas]
+        return jax.tree.map(lambda *x: np.stack(x), *obs)
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(ctl(params, cs, sensed()))  # compile
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n_phys):
+        cs, u, _info = ctl(params, cs, sensed())
+        u = np.asarray(u)
+        for j, d in enumerate(datas):
+            d.ctrl[:] = u[j]
+            mujoco.mj_step(m, d)
+    wall = time.perf_counter() - t0
+    return {"gaits": len(mine), "steps": len(mine) * n_phys, "wall_s": wall,
+            "compile_s": t_compile, "touchdowns": np.asarray(cs.steps).tolist()}  # fmt: skip
+
+
+def run_c(lib_dir, phase, take_all, max_gaits, procs, n_phys):
+    os.environ["JAX_PLATFORMS"] = "cpu"  # the workers' JAX (inherited by spawned children)
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+    jobs = [(lib_dir, phase, take_all, max_gaits, i, procs, n_phys) for i in range(procs)]
+    t0 = time.perf_counter()
+    with mp.get_context("spawn").Pool(procs) as pool:
+        res = pool.map(_c_worker, jobs)
+    wall_total = time.perf_counter() - t0
+    steps = sum(r["steps"] for r in res)
+    wall = max(r["wall_s"] for r in res)  # the pool's stepping time (slowest process)
+    return {
+        "procs": procs, "steps": steps, "wall_s": wall, "wall_total_s": wall_total,
+        "steps_per_s": steps / wall if wall > 0 else float("nan"),
+        "touchdowns": [t for r in res for t in r["touchdowns"]],
+    }  # fmt: skip
+
+
+def failure_reason(m, i, steps) -> str:
+    if m.passed[i]:
+        return ""
+    if m.fell[i] and m.steps[i] < steps:
+        return f"fell after {int(m.steps[i])} steps at t = {float(m.fall_time[i]):.2f} s"
+    if m.steps[i] < steps:
+        return f"only {int(m.steps[i])} touchdowns in the rollout"
+    e = float(m.speed_error[i])
+    return f"speed {'low' if e < 0 else 'high'} by {abs(e):.0%}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("library", help="a sweep folder with library.h5")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--procs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--phase", default="state", choices=["state", "time"])
+    ap.add_argument("--all", action="store_true", help="every gait, not only converged ones")
+    ap.add_argument("--max-gaits", type=int, default=None)
+    ap.add_argument("--no-c", action="store_true", help="skip the MuJoCo C pool")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+
+    import jax
+
+    import hzdjax
+    from hzdjax.sim.validate import DURATION_FACTOR
+
+    hzdjax.enable_compilation_cache()
+    mj = run_mjx(args.library, args.phase, args.all, args.max_gaits, args.steps,
+                 DURATION_FACTOR)  # fmt: skip
+    m, rows, idx = mj.pop("metrics"), mj.pop("rows"), mj.pop("idx")
+    c = None
+    if not args.no_c:
+        c = run_c(args.library, args.phase, args.all, args.max_gaits, args.procs,
+                  mj["physics_steps_per_gait"])  # fmt: skip
+    n = len(idx)
+    passed = int(np.sum(m.passed))
+    fails = [{"gait": f"g{int(i):05d}", "step_length": float(rows["step_length"][a]),
+              "speed": float(rows["speed"][a]), "status": str(rows["status"][a]),
+              "reason": failure_reason(m, a, args.steps)}
+             for a, i in enumerate(idx) if not m.passed[a]]  # fmt: skip
+    dev = jax.devices()[0]
+    import mujoco
+
+    res = {
+        "library": str(args.library), "steps": args.steps, "phase": args.phase,
+        "mjx": mj, "c": c, "ratio": (mj["steps_per_s"] / c["steps_per_s"]) if c else None,
+        "pass_rate": passed / n, "passed": passed, "rolled_out": n,
+        "mean_abs_speed_error": float(np.nanmean(np.abs(m.speed_error))),
+        "survived_steps": np.asarray(m.steps).tolist(), "failures": fails,
+        "device": f"{dev.platform}: {getattr(dev, 'device_kind', '')}",
+        "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__,
+                     "python": platform.python_version()},
+        "cpu_count": os.cpu_count(),
+        "date": datetime.datetime.now().isoformat(timespec="seconds"),
+    }  # fmt: skip
+    print(f"\nrollouts of {n} gaits, {args.steps} steps ({mj['duration_s']:.1f} s, "
+          f"{mj['physics_steps_per_gait']} physics steps each), {res['device']}")  # fmt: skip
+    print(f"{'backend':<26}{'wall (s)':>10}{'compile (s)':>13}{'steps/s':>14}")
+    print(f"{'MJX (one vmapped call)':<26}{mj['wall_s']:>10.2f}{mj['compile_s']:>13.1f}"
+          f"{mj['steps_per_s']:>14.4g}")  # fmt: skip
+    if c:
+        name = f"MuJoCo C, {c['procs']} procs"
+        print(f"{name:<26}{c['wall_s']:>10.2f}{'':>13}{c['steps_per_s']:>14.4g}")
+        print(f"MJX / C throughput: {res['ratio']:.2f}x")
+    print(f"passed {passed}/{n} ({passed / n:.0%}): {args.steps} steps, |speed error| <= 10 %")
+    for f in fails[:20]:
+        print(f"  {f['gait']} L={f['step_length']:.3f} v={f['speed']:.3f} ({f['status']}): "
+              f"{f['reason']}")  # fmt: skip
+    out = Path(args.out) if args.out else REPO / "benchmarks" / "results" / "rollout.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=1, default=float))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
