@@ -83,3 +83,25 @@ def test_kkt_solve_matches_dense(prob, batch):
     r = rng.normal(size=nlp.n + nlp.m)
     u = np.asarray(kkt.solve(nlp, kkt.factor(nlp, kkt.assemble(nlp, blk, zd, dd)), jnp.asarray(r)))
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
+
+
+@pytest.mark.slow
+def test_grid_5x5_matches_ipopt(prob):
+    """The 5 x 5 five-link grid (step 0.3-0.5 m x speed 0.5-0.8 m/s) in one batch: status
+    agrees with IPOPT on >= 98 % of the points, objectives within 1e-6 where both converge,
+    violation <= 1e-8 (about 6 min on a 2-core CPU, most of it compilation)."""
+    from hzdjax.collocation import generic_guess_batch
+    from hzdjax.solver.ipopt import IpoptSolver
+
+    pts = [(a, b) for a in np.linspace(0.3, 0.5, 5) for b in np.linspace(0.5, 0.8, 5)]
+    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
+    Z0 = generic_guess_batch(prob, P)
+    ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=300)).solve_batch(Z0, P)
+    ref_solver = IpoptSolver(prob.nlp, P[0])
+    ref = [ref_solver.solve(z, p) for z, p in zip(Z0, P, strict=True)]
+    agree = np.mean([o.status == r.status for o, r in zip(ours, ref, strict=True)])
+    assert agree >= 0.98, [(o.status.word, r.status.word) for o, r in zip(ours, ref, strict=True)]
+    for o, r in zip(ours, ref, strict=True):
+        if o.status == r.status == Status.CONVERGED:
+            assert o.max_violation <= FEAS_TOL
+            assert abs(o.objective - r.objective) <= OBJ_RTOL * abs(r.objective)
