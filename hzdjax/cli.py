@@ -2,6 +2,7 @@
 
     hzdjax check [ROBOT] [--states N]     JAX dynamics vs MuJoCo on random states
     hzdjax sweep CONFIG [--out DIR] [--resume] [--backend jax|ipopt] [--chunk N]
+                        [--devices all|N]
                                           solve a grid of gaits, write the gait library
     hzdjax validate DIR [--steps N] [--perturb SPEC ...] [--phase time|state]
                                           roll out the library's converged gaits in MJX,
@@ -77,8 +78,37 @@ def _cmd_check(args) -> int:
 def _cmd_sweep(args) -> int:
     from hzdjax.sweep import run_sweep
 
-    run_sweep(args.config, out=args.out, resume=args.resume, backend=args.backend, chunk=args.chunk)
+    devices = args.devices
+    if devices is not None and devices != "all":
+        try:
+            devices = int(devices)
+        except ValueError:
+            raise HzdError(None, "--devices", f"{devices!r}: all or a number >= 1") from None
+    _distributed()
+    run_sweep(args.config, out=args.out, resume=args.resume, backend=args.backend,
+              chunk=args.chunk, devices=devices)  # fmt: skip
     return 0
+
+
+def _distributed() -> None:
+    """Several hosts: ``jax.distributed.initialize`` from JAX_COORDINATOR_ADDRESS (host:port
+    of process 0), JAX_NUM_PROCESSES and JAX_PROCESS_ID, when the first is set."""
+    import os
+
+    addr = os.environ.get("JAX_COORDINATOR_ADDRESS")
+    if not addr:
+        return
+    vals = {}
+    for k in ("JAX_NUM_PROCESSES", "JAX_PROCESS_ID"):
+        try:
+            vals[k] = int(os.environ[k])
+        except (KeyError, ValueError):
+            raise HzdError("environment", k, f"{os.environ.get(k)!r}: an integer is needed "
+                           "with JAX_COORDINATOR_ADDRESS") from None  # fmt: skip
+    import jax
+
+    jax.distributed.initialize(coordinator_address=addr, num_processes=vals["JAX_NUM_PROCESSES"],
+                               process_id=vals["JAX_PROCESS_ID"])  # fmt: skip
 
 
 def _cmd_validate(args) -> int:
@@ -167,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
     s.add_argument("--backend", choices=("jax", "ipopt"), help="override solver.backend")
     s.add_argument("--chunk", type=int, help="override chunk (gaits per chunk)")
+    s.add_argument("--devices", metavar="all|N", help="override devices (chunks split over N)")
     s.set_defaults(func=_cmd_sweep)
     v = sub.add_parser("validate", help="roll out the library's converged gaits in MJX")
     v.add_argument("dir", help="sweep output folder (holding library.h5)")

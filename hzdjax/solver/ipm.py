@@ -426,19 +426,52 @@ def solve_one(nlp: StageNLP, P: Problem, z0, p, o: IpmOptions) -> IpmState:
     return jax.lax.while_loop(lambda s: s.status == RUNNING, lambda s: step(nlp, Ps, p, s, o), st)
 
 
-class IpmSolver:
-    """Batched solves of one NLP family; compiled once per (options, chunk size)."""
+def resolve_devices(devices) -> list:
+    """``None`` or ``"all"``: every local device of the default backend; an int N: the first
+    N of them; a list: those devices."""
+    local = jax.local_devices()
+    if devices is None or devices == "all":
+        return local
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices: {devices} asked for, {len(local)} available")
+        return local[:devices]
+    return list(devices)
 
-    def __init__(self, nlp: StageNLP, p_example=None, options: IpmOptions = IpmOptions()):
+
+class IpmSolver:
+    """Batched solves of one NLP family; compiled once per (options, chunk size).
+
+    ``devices`` (None: one device, the default one; ``"all"``, N or a list): with more than
+    one, a chunk's batch axis is split over them (``jax.shard_map`` over a one-axis Mesh);
+    every device runs its own share's while_loop to its own end, with no communication, and
+    chunks are padded to a multiple of the device count. A point's answer does not depend on
+    the batch it is solved in, so the result equals the one-device run's."""
+
+    def __init__(self, nlp: StageNLP, p_example=None, options: IpmOptions = IpmOptions(),
+                 devices=None):  # fmt: skip
         self.nlp, self.options = nlp, options
         self.P, self.cl, self.cu = problem_data(nlp)
+        self.devices = None if devices is None else resolve_devices(devices)
         self._fns = {}
+
+    @property
+    def n_devices(self) -> int:
+        return 1 if self.devices is None else len(self.devices)
 
     def _fn(self, o: IpmOptions):
         f = self._fns.get(o)
         if f is None:
             one = lambda z0, p: solve_one(self.nlp, self.P, z0, p, o)  # noqa: E731
-            f = jax.jit(jax.vmap(one))
+            batched = jax.vmap(one)
+            if self.n_devices > 1:
+                from jax.sharding import Mesh
+                from jax.sharding import PartitionSpec as Spec
+
+                mesh = Mesh(np.array(self.devices), ("batch",))
+                batched = jax.shard_map(batched, mesh=mesh, in_specs=(Spec("batch"),) * 2,
+                                        out_specs=Spec("batch"), check_vma=False)  # fmt: skip
+            f = jax.jit(batched)
             self._fns[o] = f
         return f
 
@@ -451,6 +484,7 @@ class IpmSolver:
         Z0, P = np.asarray(Z0, float), np.asarray(P, float)
         B = Z0.shape[0]
         chunk = chunk or B
+        chunk = -(-chunk // self.n_devices) * self.n_devices  # a multiple of the devices
         out = []
         for i in range(0, B, chunk):
             z, p = Z0[i : i + chunk], P[i : i + chunk]

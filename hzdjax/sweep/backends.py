@@ -28,6 +28,7 @@ class SolveOptions:
     max_iter: int = 500
     source: str | None = None  # the config file, for error messages
     batch: int | None = None  # jax: pad every chunk to this size (one compiled program)
+    devices: object = None  # jax: None (one device), "all", N: the chunk split over devices
 
 
 def check_backend(backend: str, source=None) -> None:
@@ -48,6 +49,20 @@ def check_backend(backend: str, source=None) -> None:
             raise ConfigError(source, "solver.backend", e.problem) from None
     else:
         raise ConfigError(source, "solver.backend", f"unknown backend {backend!r} (jax or ipopt)")
+
+
+def check_devices(devices, source=None) -> int:
+    """The number of devices ``devices`` ("all" or N) means here; ConfigError (field
+    ``devices``) if there are fewer."""
+    import jax
+
+    n = len(jax.local_devices())
+    if devices == "all":
+        return n
+    if devices > n:
+        kind = jax.local_devices()[0].platform
+        raise ConfigError(source, "devices", f"{devices} asked for, {n} {kind} device(s) here")
+    return int(devices)
 
 
 def solve_chunk(problem, P, Z0, backend: str, options: SolveOptions) -> list[Solution]:
@@ -74,9 +89,12 @@ def _jax_solver(problem, p_example, o: SolveOptions):
 
     return _cached(
         problem,
-        ("jax", o.tol, o.max_iter),
+        ("jax", o.tol, o.max_iter, o.devices),
         lambda: IpmSolver(
-            problem.nlp, jnp.asarray(p_example), IpmOptions(tol=o.tol, max_iter=o.max_iter)
+            problem.nlp,
+            jnp.asarray(p_example),
+            IpmOptions(tol=o.tol, max_iter=o.max_iter),
+            devices=o.devices,
         ),
     )
 

@@ -33,7 +33,8 @@ from hzdjax.collocation.gait import TARGETS
 from hzdjax.errors import ConfigError, HzdError
 
 POSITIVE = ("step_length", "speed")  # > 0 (T = step_length / speed); the others >= 0
-CLI_FLAGS = {"output": "--out", "solver.backend": "--backend", "chunk": "--chunk"}
+CLI_FLAGS = {"output": "--out", "solver.backend": "--backend", "chunk": "--chunk",
+             "devices": "--devices"}  # fmt: skip
 
 
 class _Model(BaseModel):
@@ -140,9 +141,17 @@ class SweepConfig(_Model):
     friction: StrictFloat | None = Field(None, gt=0)
     solver: Solver = Solver()
     chunk: StrictInt = Field(64, ge=1)
+    devices: Any = "all"  # "all" or N >= 1: local devices a chunk is split over (jax backend)
     warm_start: WarmStart = WarmStart()
     output: str | None = None
     _file: Path = PrivateAttr(default=Path("<input>"))
+
+    @field_validator("devices", mode="before")
+    @classmethod
+    def _devices(cls, v):
+        if v == "all" or (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+            return v
+        raise ValueError(f"'all' or an integer >= 1, got {v!r}")
 
     @property
     def file(self) -> Path:
@@ -167,18 +176,21 @@ class SweepConfig(_Model):
 # ---- loading ---------------------------------------------------------------------------
 
 
-def load_config(path, out=None, backend=None, chunk=None) -> SweepConfig:
-    """Read and validate a sweep config; ``out``, ``backend`` and ``chunk`` override the
-    file's ``output``, ``solver.backend`` and ``chunk`` (the command line's flags)."""
+def load_config(path, out=None, backend=None, chunk=None, devices=None) -> SweepConfig:
+    """Read and validate a sweep config; ``out``, ``backend``, ``chunk`` and ``devices``
+    override the file's ``output``, ``solver.backend``, ``chunk`` and ``devices`` (the
+    command line's flags)."""
     file = Path(path)
     raw = read_yaml(file)
     if not isinstance(raw, dict):
         raise ConfigError(file, "config", f"expected a mapping of keys, got {raw!r}")
-    overrides = {"output": out, "solver.backend": backend, "chunk": chunk}
+    overrides = {"output": out, "solver.backend": backend, "chunk": chunk, "devices": devices}
     if out is not None:
         raw["output"] = str(out)
     if chunk is not None:
         raw["chunk"] = chunk
+    if devices is not None:
+        raw["devices"] = devices
     if backend is not None:
         solver = raw.setdefault("solver", {})
         if isinstance(solver, dict):

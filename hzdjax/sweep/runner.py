@@ -174,6 +174,7 @@ def sweep_key(cfg: SweepConfig) -> str:
     """Hash of the resolved config less its output folder (identifies a sweep's chunks)."""
     d = cfg.dump()
     d.pop("output")
+    d.pop("devices")  # where it runs does not change what it computes
     return hashlib.sha256(yaml.safe_dump(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -216,8 +217,9 @@ def _check_folder(s: Setup, resume: bool) -> int:
         )
     stored = yaml.safe_load(stored_path.read_text()) or {}
     now = yaml.safe_load(cfg.to_yaml())
-    stored.pop("output", None)
-    now.pop("output", None)
+    for k in ("output", "devices"):
+        stored.pop(k, None)
+        now.pop(k, None)
     diff = config_diff(stored, now)
     if diff:
         raise ConfigError(
@@ -389,27 +391,47 @@ def _fmt_time(t: float) -> str:
 # ---- the job --------------------------------------------------------------------------
 
 
-def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, progress=True):
-    """Run (or resume) the sweep of ``config_path``; returns a :class:`SweepResult`."""
+def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, progress=True,
+              devices=None, process=None):  # fmt: skip
+    """Run (or resume) the sweep of ``config_path``; returns a :class:`SweepResult`.
+
+    ``devices`` ("all" or N, overriding the config's): the jax backend splits each chunk
+    over that many local devices. ``process`` = (index, count) (default: JAX's
+    ``process_index()`` / ``process_count()``, i.e. several hosts after
+    ``jax.distributed.initialize``): this process solves the chunks ``c`` with
+    ``c % count == index`` and writes their checkpoints into the shared output folder; with
+    continuation warm starts it waits for the other processes' earlier chunks. Process 0
+    then waits for every chunk and writes the library; the others return without it."""
     import hzdjax
     from hzdjax.library import write_outputs
 
     t0 = time.perf_counter()
     hzdjax.enable_compilation_cache()  # before anything compiles (JAX reads it once)
-    cfg = load_config(config_path, out=out, backend=backend, chunk=chunk)
+    cfg = load_config(config_path, out=out, backend=backend, chunk=chunk, devices=devices)
     s = prepare(cfg)
     backends.check_backend(s.cfg.solver.backend, cfg.file)
-    _check_folder(s, resume)
+    n_dev = backends.check_devices(s.cfg.devices, cfg.file)
+    rank, n_proc = process if process is not None else _jax_process()
     out, key = s.cfg.out, sweep_key(s.cfg)
-    (out / CHUNKS).mkdir(parents=True, exist_ok=True)
-    for tmp in [*out.glob(".*.tmp"), *(out / CHUNKS).glob(".*.tmp")]:
-        tmp.unlink()  # left by a killed run (ours: see write_atomic)
-    write_atomic(out / RESOLVED, lambda f: f.write(s.cfg.to_yaml().encode()))
+    if rank == 0:
+        _check_folder(s, resume)
+        (out / CHUNKS).mkdir(parents=True, exist_ok=True)
+        for tmp in [*out.glob(".*.tmp"), *(out / CHUNKS).glob(".*.tmp")]:
+            tmp.unlink()  # left by a killed run (ours: see write_atomic)
+        write_atomic(out / RESOLVED, lambda f: f.write(s.cfg.to_yaml().encode()))
+    else:  # process 0 checks and prepares the folder; then the same config is required
+        _wait_for(out / RESOLVED)
+        _check_folder(s, True)
     nlp = s.problem.nlp
     res = Results.empty(s.grid.size, nlp.n, nlp.m)
     opts = backends.SolveOptions(
-        s.cfg.solver.tol, s.cfg.solver.max_iter, str(cfg.file), max(len(c) for c in s.plan.chunks)
+        s.cfg.solver.tol,
+        s.cfg.solver.max_iter,
+        str(cfg.file),
+        max(len(c) for c in s.plan.chunks),
+        devices=n_dev if n_dev > 1 else None,
     )
+    waits = n_proc > 1 and (rank == 0 or s.cfg.warm_start.mode == "continuation")
     _print_header(s, progress)
     bar = Progress(s.grid.size, len(s.plan.chunks), progress)
     done = n_solved = 0
@@ -417,6 +439,11 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
     try:
         for c, pts in enumerate(s.plan.chunks):
             path = chunk_path(out, c)
+            mine = c % n_proc == rank
+            if not mine:
+                if not waits:
+                    continue
+                _wait_for(path)
             data = load_checkpoint(path, pts, key, cfg.file) if path.is_file() else None
             t, solved = time.perf_counter(), 0
             if data is None:
@@ -436,6 +463,10 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
             bar.update(c, done, conv, solved, wall, float(np.sum(data["solve_time"])))
     finally:
         bar.close()
+    if rank > 0:  # process 0 merges the library
+        counts = status_counts(res.status[np.isin(np.arange(s.grid.size), _mine(s, rank, n_proc))])
+        return SweepResult(out, (), counts, s.grid.size, n_solved, solve_wall,
+                           time.perf_counter() - t0)  # fmt: skip
     files = write_outputs(out, s, res)
     counts = status_counts(res.status)
     result = SweepResult(
@@ -450,6 +481,23 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
     if progress:
         print_summary(s, result)
     return result
+
+
+def _jax_process() -> tuple[int, int]:
+    import jax
+
+    return jax.process_index(), jax.process_count()
+
+
+def _mine(s: Setup, rank: int, n_proc: int) -> np.ndarray:
+    return np.concatenate([pts for c, pts in enumerate(s.plan.chunks) if c % n_proc == rank]
+                          or [np.zeros(0, int)])  # fmt: skip
+
+
+def _wait_for(path: Path, poll: float = 2.0) -> None:
+    """Block until another process's checkpoint ``path`` exists (Ctrl-C to give up)."""
+    while not path.is_file():
+        time.sleep(poll)
 
 
 def status_counts(status) -> dict:
