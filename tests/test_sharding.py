@@ -29,7 +29,7 @@ def _config(tmp_path, name, **kw):
 def _run(script: str, env_extra: dict, timeout: int = 1500) -> str:
     env = dict(os.environ)
     env.update(env_extra)
-    r = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env,
+    r = subprocess.run([sys.executable, "-c", script], env=env,
                        capture_output=True, text=True, timeout=timeout)  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return r.stdout
@@ -69,7 +69,8 @@ def test_four_devices_same_library_as_one(tmp_path):
     run_sweep({str(cfg)!r}, out={str(one)!r}, devices=1, progress=False)
     run_sweep({str(cfg)!r}, out={str(four)!r}, devices=4, progress=False)
     A, B = {str(one / "library.h5")!r}, {str(four / "library.h5")!r}
-    """ + _COMPARE
+    """
+    script = textwrap.dedent(script) + _COMPARE
     flags = os.environ.get("XLA_FLAGS", "--xla_backend_optimization_level=0")
     res = _result(_run(script, {"XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count=4",
                                 "JAX_PLATFORMS": "cpu"}))  # fmt: skip
@@ -104,7 +105,8 @@ def test_two_processes_same_library_as_one(tmp_path):
     from hzdjax.sweep.runner import run_sweep
     run_sweep({str(cfg)!r}, out={str(single)!r}, progress=False)
     A, B = {str(single / "library.h5")!r}, {str(shared / "library.h5")!r}
-    """ + _COMPARE
+    """
+    script = textwrap.dedent(script) + _COMPARE
     res = _result(_run(script, {"JAX_PLATFORMS": "cpu"}))
     assert res["n"] == 4 and res["same_status"] and res["same_iterations"]
     assert res["max_dz"] <= 1e-9
