@@ -304,3 +304,29 @@ def test_digit_recording_mirror_and_cop(tmp_path, digit):
     for b in range(1, sim.nbody):
         assert f"/grid/g00000/bodies/{sim.body(b).name}" in ents
     assert "/series/g00000/cop" in ents and "/grid/g00000/bodies/left_achilles_rod/capsules" in ents
+
+
+def test_quickstart_library_recording(tmp_path, fivelink):
+    """The quickstart config itself (3 x 3 five-link gaits, solved here with the ipopt
+    backend, which shares the compiled derivatives of the other tests), its recording read
+    back: every gait's bodies over the 2 NN - 1 phase frames, its torque series."""
+    if importlib.util.find_spec("cyipopt") is None:
+        pytest.skip("cyipopt (the ipopt backend) missing")
+    from rerun.chunk import RrdReader
+
+    from hzdjax.sweep.runner import run_sweep
+
+    cfg = Path(__file__).resolve().parents[1] / "sweeps" / "quickstart.yaml"
+    res = run_sweep(cfg, out=tmp_path / "qs", backend="ipopt", progress=False)
+    assert res.counts.get("converged") == 9, res.counts
+    assert cli.main(["view", str(res.out)]) == 0
+    chunks = list(RrdReader(res.out / "grid.rrd").stream().collect().stream())
+    ents: dict = {}
+    for c in chunks:
+        ents.setdefault(c.entity_path, []).append(c)
+    m = fivelink.sim_mj
+    for g in range(9):
+        for b in range(1, m.nbody):
+            rb = _temporal(ents, f"/grid/g{g:05d}/bodies/{m.body(b).name}")
+            assert len(np.unique(rb.column("phase").to_numpy())) == 2 * NN - 1
+        assert _temporal(ents, f"/series/g{g:05d}/torque").num_rows == 2 * NN
