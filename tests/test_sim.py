@@ -3,12 +3,15 @@ MJX against MuJoCo C, walking, a push that fells it, Floquet multipliers; Digit 
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
 
+import hzdjax.model as hm
 import hzdjax.sim.metrics as mt
 import hzdjax.sim.rollout as ro
 from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess
@@ -339,3 +342,34 @@ def test_digit_rollout_end_to_end(digit):
     c = ro.rollout_c(sx, p, st.qpos, st.qvel, ro.nominal(digit), dur)
     np.testing.assert_allclose(log.qpos, c.log.qpos, atol=DIGIT_QPOS_TOL)
     np.testing.assert_allclose(log.qvel, c.log.qvel, atol=DIGIT_QVEL_TOL)
+
+
+def test_placement_moves_the_swing_foot_along_the_velocity_error(digit):
+    """Swing-foot placement (ControlConfig.placement_gain): a base velocity error e moves the
+    swing foot by k e tau (through the placement map at the nominal pose), mirrored in y on
+    right stance; no error, no offset."""
+    from hzdjax.sim.control import ControlState, _placement, make_controller, placement_map
+
+    k, tau = 0.2, 0.5
+    ctl = make_controller(digit, ControlConfig(placement_gain=k))
+    G = placement_map(digit)
+    opt = digit.opt
+    dof = np.array([opt.jnt_dofadr[opt.joint_id(j)] for j in digit.actuators])
+    kin = hm.forward_kinematics(opt, jnp.asarray(digit.q_nominal))
+    J = np.asarray(hm.all_sites(opt, kin).jac[opt.site_id("right_foot")])[:2][:, dof]
+    nn = 3
+    p = SimpleNamespace(tau_nodes=jnp.linspace(0, 1, nn), v_nodes=jnp.tile(jnp.array([0.6, 0.0]),
+                                                                          (nn, 1)))  # fmt: skip
+    qvel = np.zeros(digit.sim_mj.nv)
+    for stance, flip in ((0, 1.0), (1, -1.0)):
+        st = ControlState(jnp.zeros(()), jnp.asarray(stance), jnp.asarray(0))
+        qvel[:2] = [0.7, 0.05]  # 0.1 m/s fast, 0.05 m/s to the left (world)
+        s = SimpleNamespace(qvel=jnp.asarray(qvel))
+        off, _ = _placement(ctl, p, st, s, tau, 1.0)
+        dp = np.array([k * 0.1 * tau, flip * k * 0.05 * tau])
+        np.testing.assert_allclose(np.asarray(off), G @ dp, atol=1e-12)
+        qvel[:2] = [0.6, 0.0]
+        off, _ = _placement(ctl, p, st, SimpleNamespace(qvel=jnp.asarray(qvel)), tau, 1.0)
+        assert np.abs(np.asarray(off)).max() == 0.0
+    assert np.count_nonzero(np.abs(G).sum(1)) == 2  # right hip roll and pitch
+    np.testing.assert_allclose(np.diag(J @ G), [1.0, 1.0], atol=1e-12)  # foot moves by dp

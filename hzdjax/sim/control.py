@@ -69,6 +69,7 @@ class ControlConfig(NamedTuple):
     feedforward: bool = True
     friction_ff: bool = True  # add the sim joints' damping and dry friction (the opt model has
     # neither) along the reference velocity: d dr/dt + f_loss tanh((dr/dt) / FRICTION_V)
+    placement_gain: float = 0.0  # s; swing-foot placement by the base velocity error (0: off)
 
 
 class ControlParams(NamedTuple):
@@ -82,6 +83,7 @@ class ControlParams(NamedTuple):
     theta_minus: jnp.ndarray  # () ... and at the last node
     kp: jnp.ndarray  # (nu_sim,) joint-side gains of every sim actuator (Nm/rad)
     kd: jnp.ndarray  # (nu_sim,) (Nm s/rad)
+    v_nodes: jnp.ndarray  # (nn, 2) the gait's base velocity (world x, y; m/s) at its nodes
 
 
 class ControlState(NamedTuple):
@@ -125,6 +127,8 @@ class Controller:
     force_threshold: float  # N
     damping: np.ndarray  # (nu_sim,) sim dof damping of each actuator's joint
     frictionloss: np.ndarray  # (nu_sim,) sim dof dry friction
+    placement: np.ndarray  # (nu, 2) output offset per swing-foot displacement (x, y), left stance
+    mirror_y: float  # -1: the mirror flips world y (right stance seen as left), else 1
 
 
 def make_controller(robot: Robot, config: ControlConfig | None = None) -> Controller:
@@ -145,13 +149,39 @@ def make_controller(robot: Robot, config: ControlConfig | None = None) -> Contro
     lo = np.where(m.actuator_ctrllimited > 0, m.actuator_ctrlrange[:, 0], -np.inf)
     hi = np.where(m.actuator_ctrllimited > 0, m.actuator_ctrlrange[:, 1], np.inf)
     mg = robot.opt.total_mass * float(np.linalg.norm(np.asarray(opt.gravity)))
+    flips_y = robot.base != "planar" and float(np.asarray(robot.mirror)[1, 1]) < 0
     return Controller(
         config=config, act_qadr=qadr, act_dadr=dadr, out_of_act=out_of_act,
         sim_of_out=np.flatnonzero(out_of_act >= 0)[np.argsort(out_of_act[out_of_act >= 0])],
         q_hold=np.asarray(robot.sim_map.fixed_qpos)[qadr], gear=m.actuator_gear[:, 0].copy(),
         ctrl_lo=lo, ctrl_hi=hi, P=P, force_threshold=config.touchdown_force * mg,
         damping=m.dof_damping[dadr].copy(), frictionloss=m.dof_frictionloss[dadr].copy(),
+        placement=placement_map(robot), mirror_y=-1.0 if flips_y else 1.0,
     )  # fmt: skip
+
+
+def placement_map(robot: Robot) -> np.ndarray:
+    """(nu, 2): for a swing-foot (right foot, left stance) displacement (dx, dy), the change
+    of the outputs that makes it at the nominal pose, through one joint per direction: the
+    right-leg output that moves the right foot most along x (then y, another joint), from
+    the site Jacobian with the base held. Planar robots: x only."""
+    opt = robot.opt
+    kin = hm.forward_kinematics(opt, jnp.asarray(robot.q_nominal))
+    sites = hm.all_sites(opt, kin)
+    J_sw = np.asarray(sites.jac[opt.site_id(robot.contacts["right"].site)])[:3]
+    J_st = np.asarray(sites.jac[opt.site_id(robot.contacts["left"].site)])[:3]
+    dof = np.array([opt.jnt_dofadr[opt.joint_id(j)] for j in robot.actuators])
+    swing_only = np.abs(J_st[:, dof]).max(0) < 1e-9
+    G = np.zeros((len(dof), 2))
+    used: list[int] = []
+    for axis in (0,) if robot.base == "planar" else (0, 1):
+        gain = np.where(swing_only, np.abs(J_sw[axis, dof]), 0.0)
+        gain[used] = 0.0
+        j = int(np.argmax(gain))
+        if gain[j] > 1e-6:
+            G[j, axis] = 1.0 / J_sw[axis, dof[j]]
+            used.append(j)
+    return G
 
 
 def _theta_nodes(prob, gait) -> np.ndarray:
@@ -202,10 +232,13 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     else:
         alpha, tau_nodes = np.asarray(gait.alpha)[order], np.asarray(gait.t) / T
     kp, kd = _gains(ctl, robot)
+    v = np.asarray(gait.v)
+    v_nodes = np.stack([v[:, 0], v[:, 1] if robot.base != "planar" else 0.0 * v[:, 0]], 1)
     return ControlParams(
         alpha=jnp.asarray(alpha), T=jnp.asarray(T), tau_nodes=jnp.asarray(tau_nodes),
         u_nodes=jnp.asarray(np.asarray(gait.u)[:, order]), theta_plus=jnp.asarray(theta[0]),
         theta_minus=jnp.asarray(theta[-1]), kp=jnp.asarray(kp), kd=jnp.asarray(kd),
+        v_nodes=jnp.asarray(v_nodes),
     )  # fmt: skip
 
 
@@ -260,10 +293,11 @@ def _phase(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
     return jnp.clip(raw, 0.0, 1.0), jnp.where(inside, s.qvel[0] / span, 0.0)
 
 
-def references(ctl: Controller, p: ControlParams, stance, tau, dtau):
-    """(r, dr/dt, u_ff) of the outputs (nu,) for the given stance (mirrored for RIGHT)."""
-    r = bz.bezier(p.alpha, tau)
-    dr = bz.bezier(p.alpha, tau, 1) * dtau
+def references(ctl: Controller, p: ControlParams, stance, tau, dtau, offset=0.0, d_offset=0.0):
+    """(r, dr/dt, u_ff) of the outputs (nu,) for the given stance (mirrored for RIGHT);
+    ``offset`` (nu,) and its rate are added in the gait's (left-stance) labelling."""
+    r = bz.bezier(p.alpha, tau) + offset
+    dr = bz.bezier(p.alpha, tau, 1) * dtau + d_offset
     u = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.u_nodes)
     if not ctl.config.feedforward:
         u = jnp.zeros_like(u)
@@ -290,11 +324,28 @@ def detect_touchdown(ctl: Controller, p: ControlParams, st: ControlState, s: Sen
     return new, td
 
 
+def _placement(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed, tau, dtau):
+    """Swing-foot placement (Raibert-style): the foot lands dp = k (v - v_gait(tau)) further
+    along the base velocity error, k = ``placement_gain``, phased in linearly over the step
+    (no jump at touchdown); outputs offset by ``placement @ dp`` in the gait's labelling
+    (right stance: the error seen in the mirrored world)."""
+    k = ctl.config.placement_gain
+    if k == 0.0:
+        return 0.0, 0.0
+    flip = jnp.where(st.stance == RIGHT, ctl.mirror_y, 1.0)
+    v = jnp.stack([s.qvel[0], flip * s.qvel[1]])  # planar: placement[:, 1] = 0
+    v_ref = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.v_nodes)
+    dp = k * (v - v_ref)
+    G = jnp.asarray(ctl.placement, dp.dtype)
+    return G @ (dp * tau), G @ (dp * dtau)
+
+
 def control(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
     """One control update: -> (ControlState, ctrl (nu_sim,), ControlInfo)."""
     st, td = detect_touchdown(ctl, p, st, s)
     tau, dtau = _phase(ctl, p, st, s)
-    r, dr, u_ff = references(ctl, p, st.stance, tau, dtau)
+    offset, d_offset = _placement(ctl, p, st, s, tau, dtau)
+    r, dr, u_ff = references(ctl, p, st.stance, tau, dtau, offset, d_offset)
     q = s.qpos[ctl.act_qadr]
     dq = s.qvel[ctl.act_dadr]
     held = jnp.asarray(ctl.out_of_act < 0)
