@@ -37,28 +37,17 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def _prepare(lib_dir: str, phase: str, take_all: bool, max_gaits: int | None):
-    """(robot, setup, params, qpos0, qvel0, table rows, gait indices, duration (s))."""
-    import jax.numpy as jnp
-
+    """(robot, setup, params, qpos0, qvel0, table rows, gait indices, gaits)."""
     from hzdjax.library import GaitLibrary
-    from hzdjax.sim import rollout as ro
-    from hzdjax.sim.control import ControlConfig, control_params
-    from hzdjax.sim.initial import initial_state
-    from hzdjax.sim.validate import library_problem, load_gaits
+    from hzdjax.sim.validate import rollout_inputs
 
     lib = GaitLibrary.load(lib_dir)
     ok = np.ones(len(lib), bool) if take_all else lib.table["status"] == "converged"
     idx = np.flatnonzero(ok)[:max_gaits]
     if len(idx) == 0:
         raise SystemExit(f"{lib_dir}: no {'' if take_all else 'converged '}gaits to roll out")
-    robot, prob = library_problem(lib)
-    gaits = load_gaits(lib.path, idx)
-    sx = ro.setup(robot, ControlConfig(phase=phase))
-    params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in gaits])
-    starts = [initial_state(robot, g) for g in gaits]
-    qpos = jnp.asarray(np.stack([s.qpos for s in starts]))
-    qvel = jnp.asarray(np.stack([s.qvel for s in starts]))
-    return robot, sx, params, qpos, qvel, lib.table[idx], idx, gaits
+    r = rollout_inputs(lib, idx, phase)
+    return r.robot, r.setup, r.params, r.qpos, r.qvel, lib.table[idx], idx, r.gaits
 
 
 def run_mjx(lib_dir, phase, take_all, max_gaits, steps, duration_factor):

@@ -22,6 +22,7 @@ import dataclasses
 import io
 import re
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -192,15 +193,23 @@ def validate_library(folder, steps: int = 20, perturbations=("none",),
     return validate(folder, steps, perturbations, phase).csv
 
 
-def _simulate(lib, idx, specs, steps: int, phase: str):
-    """Metrics (numpy, (n_gaits, n_perts)) of one batched MJX call."""
-    import jax
+class RolloutInputs(NamedTuple):
+    robot: object
+    problem: object
+    gaits: list
+    setup: object  # hzdjax.sim.rollout.SimSetup
+    params: object  # ControlParams batched over the gaits
+    qpos: object  # (n_gaits, nq) initial states
+    qvel: object
+
+
+def rollout_inputs(lib, idx, phase: str) -> RolloutInputs:
+    """Everything a batched rollout of the library's gaits ``idx`` needs."""
     import jax.numpy as jnp
 
     from hzdjax.sim import rollout as ro
     from hzdjax.sim.control import ControlConfig, control_params
     from hzdjax.sim.initial import initial_state
-    from hzdjax.sim.metrics import batch_metrics
 
     robot, prob = library_problem(lib)
     gaits = load_gaits(lib.path, idx)
@@ -209,6 +218,18 @@ def _simulate(lib, idx, specs, steps: int, phase: str):
     starts = [initial_state(robot, g) for g in gaits]
     qpos = jnp.asarray(np.stack([s.qpos for s in starts]))
     qvel = jnp.asarray(np.stack([s.qvel for s in starts]))
+    return RolloutInputs(robot, prob, gaits, sx, params, qpos, qvel)
+
+
+def _simulate(lib, idx, specs, steps: int, phase: str):
+    """Metrics (numpy, (n_gaits, n_perts)) of one batched MJX call."""
+    import jax
+    import jax.numpy as jnp
+
+    from hzdjax.sim import rollout as ro
+    from hzdjax.sim.metrics import batch_metrics
+
+    robot, _, gaits, sx, params, qpos, qvel = rollout_inputs(lib, idx, phase)
     perts = ro.stack([ro.nominal(robot, **sp.kw) for sp in specs])
     duration = steps * float(max(g.T for g in gaits)) * DURATION_FACTOR
     out = ro.make_rollout(sx, duration)(params, qpos, qvel, perts)
