@@ -1,0 +1,183 @@
+"""The whole-body QP controller (hzdjax.sim.wbc) on Digit: its Jacobians and Jdot qd against
+MuJoCo's mj_jac / mj_jacDot, its loop rows against MuJoCo's connect constraint rows, the QP at
+a standing state (solved, its constraints met, recomputed here from the QP data), a short
+batched MJX standing rollout (every QP solved, the torso upright), unsupported robots."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+import hzdjax.sim.rollout as ro
+import hzdjax.sim.wbc as W
+from hzdjax.errors import ModelError
+from hzdjax.solver import Status
+
+JAC_TOL = 1e-12  # MJX and MuJoCo C evaluate the same float64 formulas (measured 2e-15)
+# The QP's own tolerance is relative (1e-8 x (1 + the largest term)); its terms here are
+# O(1e3) (N, Nm), so absolute residuals stay below ~1e-5 (measured over 10 s of standing: eq
+# 5e-13, dual 3e-9, compl 1e-7)
+QP_ABS_TOL = 1e-5
+DURATION = 0.3  # s of MJX standing (300 WBC steps at 1 kHz)
+MAX_TORSO_ERROR = np.radians(1.0)
+PUSH = [0.0, 30.0, 0.0]  # N lateral for 0.1 s from 0.1 s: the second rollout of the batch
+
+
+@pytest.fixture(scope="module")
+def wbc(digit):
+    return W.make_wbc(digit)
+
+
+@pytest.fixture(scope="module")
+def stand(wbc):
+    return W.standing(wbc)
+
+
+@pytest.fixture(scope="module")
+def random_state(digit):
+    """A generic state: the keyframe with the base tilted and random velocities."""
+    rng = np.random.default_rng(0)
+    qpos = np.array(digit.qpos_nominal_sim)
+    quat = np.array([0.95, 0.1, -0.2, 0.2])
+    qpos[3:7] = quat / np.linalg.norm(quat)
+    return qpos, rng.standard_normal(digit.sim_mj.nv)
+
+
+@pytest.fixture(scope="module")
+def probe(wbc, stand, random_state):
+    """One compiled program: the point Jacobians and the loop rows at the random state, the
+    QP and the controller at the standing state."""
+    mx = wbc.sim.mx
+    b_test = np.array([1, 5, 9, 15, 33])  # torso, a hip, an Achilles rod (ball), both feet
+    offset = jnp.array([0.1, -0.05, 0.02])
+
+    def fwd(qpos, qvel):
+        d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel)
+        return mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+
+    @jax.jit
+    def run(qpos, qvel, qpos_s, qvel_s, target):
+        d = fwd(qpos, qvel)
+        k = W.kinematics(wbc, mx, d)
+        pts = d.xpos[b_test] + jnp.einsum("bij,j->bi", d.xmat[b_test], offset)
+        pj = jax.vmap(lambda p, b: W.point_jac(wbc, k, p, b))(pts, jnp.asarray(b_test))
+        loops, r = W.loop_rows(wbc, k, d)
+        ds = fwd(qpos_s, qvel_s)
+        terms = W.build_qp(wbc, wbc.config, mx, ds, target)
+        ctrl, info = W.control(wbc, mx, ds, target)
+        return pj, pts, loops, r, terms, ctrl, info
+
+    qpos, qvel = random_state
+    out = run(jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(stand.qpos),
+              jnp.asarray(stand.qvel), stand.target)  # fmt: skip
+    return b_test, jax.tree.map(np.asarray, out)
+
+
+def test_point_jacobians_match_mujoco(digit, random_state, probe):
+    m = digit.sim_mj
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = random_state
+    mujoco.mj_forward(m, d)
+    bodies, (pj, pts, *_) = probe
+    for i, b in enumerate(bodies):
+        jp, jr, jpd, jrd = (np.zeros((3, m.nv)) for _ in range(4))
+        mujoco.mj_jac(m, d, jp, jr, pts[i], int(b))
+        mujoco.mj_jacDot(m, d, jpd, jrd, pts[i], int(b))
+        np.testing.assert_allclose(pj.Jp[i], jp, atol=JAC_TOL)
+        np.testing.assert_allclose(pj.Jr[i], jr, atol=JAC_TOL)
+        np.testing.assert_allclose(pj.ap[i], jpd @ d.qvel, atol=JAC_TOL * 10)
+        np.testing.assert_allclose(pj.ar[i], jrd @ d.qvel, atol=JAC_TOL * 10)
+
+
+def test_loop_rows_are_mujocos_connect_rows(digit, random_state, probe):
+    """J and the residual of the connect loops are MuJoCo's first 3 neq efc rows."""
+    m = digit.sim_mj
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = random_state
+    mujoco.mj_forward(m, d)
+    n = 3 * m.neq
+    assert np.all(d.efc_type[:n] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+    efc_J = d.efc_J.reshape(d.nefc, m.nv)[:n]
+    _, (_, _, loops, r, *_) = probe
+    np.testing.assert_allclose(loops.J, efc_J, atol=JAC_TOL)
+    np.testing.assert_allclose(r, d.efc_pos[:n], atol=JAC_TOL)
+
+
+def test_qp_at_standing(digit, wbc, probe):
+    """Solved; A x = b and the bounds hold when recomputed from the QP data; the corner
+    forces carry the robot; ctrl = tau / gear within range."""
+    _, (*_, terms, ctrl, info) = probe
+    qp = terms.qp
+    assert info.status == Status.CONVERGED
+    lay = W._layout(wbc)
+    x = np.concatenate([info.qdd, info.tau, info.force.reshape(-1), info.lam])
+    assert x.shape == (lay.n,)
+    assert np.abs(qp.A @ x - qp.b).max() <= QP_ABS_TOL
+    Cx = qp.C @ x
+    assert np.all(Cx >= qp.l - QP_ABS_TOL) and np.all(Cx <= qp.u + QP_ABS_TOL)
+    assert max(float(r) for r in info.residuals) <= QP_ABS_TOL
+    weight = digit.sim_mj.body_mass.sum() * -digit.sim_mj.opt.gravity[2]
+    assert abs(info.force[..., 2].sum() / weight - 1.0) < 0.1
+    np.testing.assert_allclose(ctrl, info.tau / wbc.gear, rtol=1e-12)
+    assert not info.saturated.any()
+    assert np.all(np.abs(info.tau) <= wbc.tau_max + 1e-9)
+
+
+@pytest.fixture(scope="module")
+def stand_rollout(digit, wbc, stand):
+    f = W.make_stand_rollout(wbc, DURATION, log_dt=0.01)
+    perts = ro.stack([
+        ro.nominal(digit),
+        ro.nominal(digit, push=PUSH, push_start=0.1, push_duration=0.1),
+    ])  # fmt: skip
+    out = f(stand.target, jnp.asarray(stand.qpos), jnp.asarray(stand.qvel), perts)
+    return jax.tree.map(np.asarray, out)
+
+
+@pytest.mark.slow
+def test_stand_rollout_qp_solved(stand_rollout):
+    """Every QP of both rollouts (pushed or not) solved, its residuals below tolerance."""
+    log = stand_rollout.log
+    assert log.t.shape == (2, round(DURATION / 0.01))
+    assert np.all(log.qp_unsolved == 0)
+    assert log.qp_residual.max() <= QP_ABS_TOL
+    assert np.all(log.saturated == 0)
+
+
+@pytest.mark.slow
+def test_stand_rollout_upright(stand_rollout, stand):
+    log = stand_rollout.log
+    assert not stand_rollout.fell.any()
+    assert np.all(np.isinf(stand_rollout.t_fall))
+    assert log.torso_error[0].max() < MAX_TORSO_ERROR
+    assert np.abs(log.base_height[0] - log.base_height[0, 0]).max() < 0.01  # m
+
+
+def test_rejects_unsupported_robots(fivelink):
+    with pytest.raises(ModelError, match="free-floating base"):
+        W.make_wbc(fivelink)
+
+
+@pytest.mark.slow
+def test_physics_step_is_mjx_step(digit, wbc, stand):
+    """The controller between fwd_velocity and fwd_actuation leaves the physics exactly
+    mjx.step's with the same ctrl and push (one more compile of mjx.step: slow)."""
+    m = wbc.sim.mx
+    xfrc = jnp.zeros((digit.sim_mj.nbody, 6)).at[wbc.sim.torso_body, :3].set(jnp.array(PUSH))
+
+    @jax.jit
+    def both(qpos, qvel):
+        d0 = mjx.make_data(m).replace(qpos=qpos, qvel=qvel)
+        d1, info = W.physics_step(wbc, m, d0, stand.target, xfrc)
+        ctrl = jnp.clip(info.tau / wbc.gear, wbc.ctrl_lo, wbc.ctrl_hi)
+        d2 = mjx.step(m, d0.replace(ctrl=ctrl, xfrc_applied=xfrc))
+        return d1.qpos, d1.qvel, d2.qpos, d2.qvel
+
+    qvel = stand.qvel + 0.1 * np.random.default_rng(1).standard_normal(digit.sim_mj.nv)
+    q1, v1, q2, v2 = map(np.asarray, both(jnp.asarray(stand.qpos), jnp.asarray(qvel)))
+    np.testing.assert_array_equal(q1, q2)  # measured: identical
+    np.testing.assert_array_equal(v1, v2)
