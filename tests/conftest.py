@@ -5,6 +5,9 @@ from pathlib import Path
 
 # CPU tests are dominated by XLA compile time; LLVM's optimisation level 0 halves it
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# on a loaded 2-core machine OpenBLAS threads slow XLA's CPU LAPACK calls ~100x (a 200 x 200
+# LU: 245 ms vs 2 ms with one thread); set before numpy / jax load it
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
