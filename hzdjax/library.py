@@ -207,6 +207,11 @@ def _summary_csv(axes, rows) -> str:
         "cost_of_transport",
         "peak_torque",
     ]
+    return csv_text(cols, rows)
+
+
+def csv_text(cols, rows) -> str:
+    """CSV of dict rows in column order ``cols``; floats written with repr (round-trip)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)

@@ -15,8 +15,6 @@ and every step after the first (the start transient) is within ``tol`` of its ta
 
 from __future__ import annotations
 
-import csv
-import io
 from pathlib import Path
 from typing import NamedTuple
 
@@ -143,14 +141,13 @@ def simulate_schedule(folder, speeds=(0.3, 0.8), steps: int = 10,
     walked = min(n_ev - 1, len(plan))
     passed = bool(walked >= len(plan) and np.all(np.abs(err[1:]) <= tol))
     path = d / SCHEDULE
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["step", *axes, "T", "measured_speed", "speed_error"])
-    for k in range(len(plan)):
-        w.writerow([k, *map(repr, map(float, targets[k])), repr(float(T[k])),
-                    repr(float(speed[k])), repr(float(err[k]))])  # fmt: skip
+    cols = ["step", *axes, "T", "measured_speed", "speed_error"]
+    rows = [dict(zip(cols, [k, *map(float, targets[k]), float(T[k]), float(speed[k]),
+                            float(err[k])], strict=True)) for k in range(len(plan))]  # fmt: skip
+    from hzdjax.library import csv_text
     from hzdjax.sweep.runner import write_atomic
 
-    write_atomic(path, lambda fh: fh.write(buf.getvalue().encode()))
+    text = csv_text(cols, rows)
+    write_atomic(path, lambda fh: fh.write(text.encode()))
     return ScheduleResult(path, targets, axes, T, speed, err, walked, bool(np.isfinite(t_fall)),
                           passed, tol)  # fmt: skip

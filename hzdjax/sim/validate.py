@@ -17,9 +17,7 @@ within the metrics' tolerance (10 %) of the target (:class:`hzdjax.sim.metrics.M
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import re
 from pathlib import Path
 from typing import NamedTuple
@@ -239,13 +237,9 @@ def _simulate(lib, idx, specs, steps: int, phase: str):
 
 
 def _csv(axes, rows) -> str:
-    cols = ["gait", *axes, "perturbation", *METRIC_COLUMNS]
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(cols)
-    for r in rows:
-        w.writerow([repr(r[c]) if isinstance(r[c], float) else r[c] for c in cols])
-    return buf.getvalue()
+    from hzdjax.library import csv_text
+
+    return csv_text(["gait", *axes, "perturbation", *METRIC_COLUMNS], rows)
 
 
 def write_heatmaps(out: Path, lib, rows, specs) -> list[Path]:
