@@ -114,6 +114,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     Z0 = generic_guess_batch(prob, P)
     t_guess = time.perf_counter() - t0
+    print(f"{B} points, generic guesses in {t_guess:.1f} s", flush=True)
     opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
                           constr_viol_tol=args.constr_viol_tol)  # fmt: skip
     solver = ipm.IpmSolver(prob.nlp, P[0], opts)
@@ -124,9 +125,11 @@ def main(argv=None) -> int:
         pc = jnp.concatenate([pc, jnp.repeat(pc[-1:], chunk - pc.shape[0], 0)])
     solver._fn(opts).lower(zc, pc).compile()  # jit's cache is not shared with AOT: see below
     t_compile = time.perf_counter() - t1
+    print(f"compiled the solver for a chunk of {chunk} in {t_compile:.1f} s", flush=True)
     t2 = time.perf_counter()
     sols = solver.solve_batch(Z0, P, chunk=chunk)  # compiles again from the persistent cache
     t_first = time.perf_counter() - t2
+    print(f"first solve {t_first:.1f} s", flush=True)
     if args.repeat:
         t2 = time.perf_counter()
         sols = solver.solve_batch(Z0, P, chunk=chunk)
