@@ -52,6 +52,7 @@ import numpy as np  # noqa: E402
 
 import hzdjax  # noqa: E402
 import hzdjax.sim.rollout as ro  # noqa: E402
+import hzdjax.sim.stand as S  # noqa: E402
 import hzdjax.sim.wbc as W  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -66,22 +67,15 @@ def _load() -> float:
 
 def _summary(out, k: int) -> dict:
     L = jax.tree.map(lambda a: np.asarray(a)[k], out.log)
-    return {
-        "fell": bool(np.asarray(out.fell)[k]),
-        "max_torso_error_deg": float(np.degrees(L.torso_error.max())),
+    r = S.summarize(out, k, "none")
+    return r | {
         "max_torso_error_after_1s_deg": float(np.degrees(L.torso_error[L.t >= 1.0].max(initial=0))),
-        "final_torso_error_deg": float(np.degrees(L.torso_error[-1])),
         "base_height_range_m": [float(L.base_height.min()), float(L.base_height.max())],
-        "qp_max_iterations": int(L.qp_iterations.max()),
-        "qp_unsolved_steps": int(L.qp_unsolved.sum()),
-        "qp_max_residuals": dict(zip(("eq", "ineq", "dual", "compl"),
-                                     map(float, L.qp_residual.max(0)), strict=True)),
-        "saturated_steps": int(L.saturated.sum()),
     }  # fmt: skip
 
 
 def stand(wbc, st, duration: float) -> dict:
-    f = W.make_stand_rollout(wbc, duration)
+    f = S.make_stand_rollout(wbc, duration)
     t0 = time.perf_counter()
     out = f(
         st.target, jnp.asarray(st.qpos), jnp.asarray(st.qvel), ro.stack([ro.nominal(wbc.robot)])
@@ -94,7 +88,7 @@ def stand(wbc, st, duration: float) -> dict:
 
 def push_search(wbc, st, per_dir: int, rounds: int, push_max: float, horizon: float) -> dict:
     """Bracket search of the largest survived push per direction (module notes, (b))."""
-    f = W.make_stand_rollout(wbc, horizon)
+    f = S.make_stand_rollout(wbc, horizon)
     names = list(DIRECTIONS)
     lo = dict.fromkeys(names, 0.0)  # survived
     hi = dict.fromkeys(names, push_max)  # assumed to fell; checked in round 0
@@ -127,7 +121,7 @@ def push_search(wbc, st, per_dir: int, rounds: int, push_max: float, horizon: fl
 
 
 def timing(wbc, st, batch: int) -> dict:
-    f = W.make_stand_rollout(wbc, TIMING_STEPS * wbc.sim.timestep, log_dt=TIMING_STEPS * 1e-3)
+    f = S.make_stand_rollout(wbc, TIMING_STEPS * wbc.sim.timestep, log_dt=TIMING_STEPS * 1e-3)
     perts = ro.stack([ro.nominal(wbc.robot)] * batch)
     args = (st.target, jnp.asarray(st.qpos), jnp.asarray(st.qvel), perts)
     t0 = time.perf_counter()
@@ -176,7 +170,7 @@ def main(argv=None) -> None:
     jax.config.update("jax_enable_x64", True)
     robot = hzdjax.load_robot("digit")
     wbc = W.make_wbc(robot)
-    st = W.standing(wbc)
+    st = S.standing(wbc)
     parts = a.parts.split(",")
     res = {"meta": _meta(), "config": wbc.config._asdict(),
            "qp": dataclasses.asdict(wbc.qp),
@@ -195,7 +189,9 @@ def main(argv=None) -> None:
             f"base height {r['base_height_range_m'][0]:.4f}..{r['base_height_range_m'][1]:.4f}"
             f" m, QP max iterations {r['qp_max_iterations']}, unsolved steps "
             f"{r['qp_unsolved_steps']}, max residuals "
-            + ", ".join(f"{k} {v:.1e}" for k, v in r["qp_max_residuals"].items()),
+            + ", ".join(
+                f"{k} {r[f'qp_{k}_residual']:.1e}" for k in ("eq", "ineq", "dual", "compl")
+            ),  # fmt: skip
             flush=True,
         )
     if "push" in parts:

@@ -10,6 +10,10 @@
     hzdjax simulate DIR [--speeds A:B] [--steps N] [--step-length L]
                                           walk a speed ramp, switching the library's gaits
                                           at each touchdown; write DIR/schedule.csv
+    hzdjax simulate --robot digit --scenario stand [--push FX,FY,FZ@T:DURATION ...]
+                    [--seconds S] [--out DIR]
+                                          stand under the whole-body QP controller, unpushed
+                                          and under each push; write DIR/stand.csv
     hzdjax info DIR                       summary of a sweep folder
     hzdjax view DIR [--rrd FILE] [--spawn] [--gaits SELECTION]
                                           Rerun recording of the gait grid (DIR/grid.rrd)
@@ -136,6 +140,14 @@ def _cmd_simulate(args) -> int:
 
     from hzdjax.sim.schedule import parse_speeds, simulate_schedule
 
+    if args.scenario == "stand":
+        return _stand(args)
+    if args.dir is None:
+        raise HzdError(None, "DIR", "the schedule scenario needs a library folder "
+                       "(hzdjax simulate DIR), or give --scenario stand")  # fmt: skip
+    if args.push:
+        raise HzdError(None, "--push", "pushes belong to --scenario stand")
+
     speeds = parse_speeds(args.speeds)
     r = simulate_schedule(args.dir, speeds=speeds, steps=args.steps,
                           step_length=args.step_length, phase=args.phase)  # fmt: skip
@@ -152,6 +164,25 @@ def _cmd_simulate(args) -> int:
     verdict = "followed" if r.passed else "NOT followed"
     print(f"walked {r.steps_walked}/{len(r.T)} steps ({fell}); schedule {verdict} "
           f"(every step after the first within {r.tol:.0%} of its target)")  # fmt: skip
+    print(f"wrote {r.csv}")
+    return 0
+
+
+def _stand(args) -> int:
+    from hzdjax.sim.stand import simulate_stand
+
+    if args.dir is not None:
+        raise HzdError(None, "DIR", f"{args.dir!r}: --scenario stand takes no library folder "
+                       "(it writes into --out)")  # fmt: skip
+    r = simulate_stand(args.robot, pushes=args.push or (), seconds=args.seconds, out=args.out)
+    print(f"{args.robot} standing {r.seconds:g} s under the whole-body QP controller (MJX)")
+    print(f"{'perturbation':<28}{'fell':>6}{'t_fall s':>9}{'max torso err':>15}"
+          f"{'QP iters':>9}{'QP unsolved':>12}{'max eq res':>11}")  # fmt: skip
+    for row in r.rows:
+        tf = f"{row['t_fall']:.2f}" if row["fell"] else "-"
+        print(f"{row['perturbation']:<28}{'yes' if row['fell'] else 'no':>6}{tf:>9}"
+              f"{row['max_torso_error_deg']:>13.2f} d{row['qp_max_iterations']:>9}"
+              f"{row['qp_unsolved_steps']:>12}{row['qp_eq_residual']:>11.1e}")  # fmt: skip
     print(f"wrote {r.csv}")
     return 0
 
@@ -211,8 +242,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     v.add_argument("--phase", choices=("time", "state"), default="state", help="controller phase")
     v.set_defaults(func=_cmd_validate)
-    m = sub.add_parser("simulate", help="walk a speed schedule by switching library gaits")
-    m.add_argument("dir", help="sweep output folder (holding library.h5)")
+    m = sub.add_parser("simulate", help="walk a speed schedule by switching library gaits, "
+                       "or stand under pushes (--scenario stand)")  # fmt: skip
+    m.add_argument("dir", nargs="?", help="sweep output folder (holding library.h5)")
+    m.add_argument(
+        "--scenario",
+        choices=("schedule", "stand"),
+        default="schedule",
+        help="schedule (default: a speed ramp over DIR's gaits) or stand (WBC)",
+    )
+    m.add_argument("--robot", default="digit", help="stand: asset name or robot.yaml path")
+    m.add_argument(
+        "--push",
+        nargs="+",
+        action="extend",
+        metavar="FX,FY,FZ@T:DURATION",
+        help="stand: world force (N) on the torso from T (s) for DURATION (s)",
+    )
+    m.add_argument("--seconds", type=float, default=5.0, help="stand: rollout length (s)")
+    m.add_argument("--out", help="stand: output folder (default runs/stand-ROBOT)")
     m.add_argument("--speeds", default="0.3:0.8", metavar="A:B", help="ramp (m/s), first:last")
     m.add_argument("--steps", type=int, default=10, help="steps of the ramp")
     m.add_argument(

@@ -192,6 +192,7 @@ def load_robot(name_or_path: str | Path) -> Robot:
     q_nom = _opt_from_sim_qpos(sim_mj, opt_mj, qpos_nom, base)
     mirror = _mirror(cfg, names, opt_mj, base, path)
     lo, hi, vmax = _limits(cfg, opt_mj, names, path)
+    _base_limits(cfg, opt_mj, mirror, lo, hi, path)
     # the opt model's actuators (locked joints' motors dropped), in sim actuator order
     act_ids = [a for a in range(sim_mj.nu)
                if sim_mj.joint(int(sim_mj.actuator_trnid[a, 0])).name in actuators]  # fmt: skip
@@ -579,7 +580,7 @@ def _limits(cfg, opt_mj, names: _Names, path):
     lim = cfg.get("limits") or {}
     if not isinstance(lim, dict):
         raise RobotError(path, "limits", f"expected a mapping, got {lim!r}")
-    unknown = set(lim) - {"velocity"}
+    unknown = set(lim) - {"velocity", "base"}
     if unknown:
         raise RobotError(path, f"limits.{sorted(unknown)[0]}", "unknown field")
     vel = lim.get("velocity") or {}
@@ -594,6 +595,38 @@ def _limits(cfg, opt_mj, names: _Names, path):
         if jid >= 0:
             vmax[opt_mj.jnt_dofadr[jid]] = float(val)
     return lo, hi, vmax
+
+
+def _base_limits(cfg, opt_mj, mirror, lo, hi, path) -> None:
+    """``limits.base``: bounds (rad) on the opt model's base orientation (``yaw``, ``pitch``,
+    ``roll`` of a free base, ``pitch`` of a planar one): a number b for [-b, b] or a pair
+    [lo, hi]. Coordinates the mirror flips need symmetric bounds (a periodic gait visits q
+    and its mirror image). Written into ``lo`` / ``hi`` in place."""
+    base = (cfg.get("limits") or {}).get("base")
+    if base is None:
+        return
+    if not isinstance(base, dict):
+        raise RobotError(path, "limits.base", f"expected a mapping, got {base!r}")
+    for key, val in base.items():
+        field = f"limits.base.{key}"
+        jid = mujoco.mj_name2id(opt_mj, mujoco.mjtObj.mjOBJ_JOINT, f"base_{key}")
+        if key not in ("yaw", "pitch", "roll") or jid < 0:
+            have = [n[5:] for n in BASE_JOINTS[3:]
+                    if mujoco.mj_name2id(opt_mj, mujoco.mjtObj.mjOBJ_JOINT, n) >= 0]  # fmt: skip
+            raise RobotError(path, field, f"unknown base angle (this base has {have})")
+        num = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+        if num(val) and val > 0:
+            b = (-float(val), float(val))
+        elif isinstance(val, list) and len(val) == 2 and all(map(num, val)) and val[0] < val[1]:
+            b = (float(val[0]), float(val[1]))
+        else:
+            raise RobotError(path, field, f"expected a positive number or [lo, hi] with "
+                             f"lo < hi (rad), got {val!r}")  # fmt: skip
+        d = int(opt_mj.jnt_dofadr[jid])
+        if mirror[d, d] < 0 and b[0] != -b[1]:
+            raise RobotError(path, field, f"the mirror flips base {key}: its bounds must be "
+                             f"symmetric, got {list(b)}")  # fmt: skip
+        lo[d], hi[d] = b
 
 
 # ---------------------------------------------------------------------------------------

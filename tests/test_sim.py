@@ -373,3 +373,76 @@ def test_placement_moves_the_swing_foot_along_the_velocity_error(digit):
         assert np.abs(np.asarray(off)).max() == 0.0
     assert np.count_nonzero(np.abs(G).sum(1)) == 2  # right hip roll and pitch
     np.testing.assert_allclose(np.diag(J @ G), [1.0, 1.0], atol=1e-12)  # foot moves by dp
+
+
+def test_torso_map_turns_the_torso(digit):
+    """torso_map: an output change G[:, a] eps with the stance foot held (the base found by
+    Newton on MuJoCo's opt model: mj_kinematics, mj_comPos, mj_jacSite) turns the base roll (a = 0) or
+    pitch (a = 1) by eps, the other angle by under 1 % of eps (the hip axes are not exactly
+    the base's)."""
+    from hzdjax.sim.control import torso_map
+
+    G = torso_map(digit)
+    m = mujoco.MjModel.from_xml_string(digit.opt_xml)
+    d = mujoco.MjData(m)
+    site = m.site("left_foot").id
+    adr = lambda j: int(m.joint(j).qposadr[0])
+    base = [adr(j) for j in ("base_x", "base_y", "base_z", "base_yaw", "base_pitch", "base_roll")]
+    dof = np.array([adr(j) for j in digit.actuators])
+
+    def pose(q):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)  # cdof, for mj_jacSite
+        return d.site_xpos[site].copy(), d.site_xmat[site].reshape(3, 3).copy()
+
+    q0 = np.array(digit.q_nominal)
+    p0, R0 = pose(q0)
+    eps = 1e-4
+    assert np.count_nonzero(np.abs(G).sum(1)) == 2  # left hip roll and pitch
+    ang = [adr("base_roll"), adr("base_pitch")]
+    for a in (0, 1):
+        q = q0.copy()
+        q[dof] += G[:, a] * eps
+        for _ in range(8):  # move the base until the stance foot is back where it was
+            p, R = pose(q)
+            dr = 0.5 * (np.cross(R[:, 0], R0[:, 0]) + np.cross(R[:, 1], R0[:, 1])
+                        + np.cross(R[:, 2], R0[:, 2]))  # fmt: skip
+            jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, jp, jr, site)
+            J = np.concatenate([jp, jr])[:, base]
+            q[base] += np.linalg.solve(J, np.concatenate([p0 - p, dr]))
+        change = q[ang] - q0[ang]  # roll, pitch
+        assert change[a] == pytest.approx(eps, rel=1e-3)
+        assert abs(change[1 - a]) < 1e-2 * eps  # one joint per angle: measured 0.5 %
+
+
+def test_torso_feedback_sign(digit):
+    """Torso feedback (ControlConfig.torso_gain): a torso roll e (left stance) offsets the
+    outputs by -k G [e, 0]; in right stance the roll is seen mirrored; none at the reference."""
+    from hzdjax.sim.control import ControlState, _torso_feedback, make_controller, torso_map
+
+    k, e = 0.7, 0.03
+    ctl = make_controller(digit, ControlConfig(torso_gain=k))
+    G = torso_map(digit)
+    nn = 3
+    p = SimpleNamespace(tau_nodes=jnp.linspace(0, 1, nn), torso_nodes=jnp.zeros((nn, 2)))
+    qpos = np.zeros(digit.sim_mj.nq)
+    qpos[3:7] = [np.cos(e / 2), np.sin(e / 2), 0.0, 0.0]  # roll e about world x
+    for stance, flip in ((0, 1.0), (1, -1.0)):
+        st = ControlState(jnp.zeros(()), jnp.asarray(stance), jnp.asarray(0))
+        off = _torso_feedback(ctl, p, st, SimpleNamespace(qpos=jnp.asarray(qpos)), 0.5)
+        np.testing.assert_allclose(np.asarray(off), -k * G @ [flip * e, 0.0], atol=1e-12)
+    at_ref = SimpleNamespace(tau_nodes=p.tau_nodes, torso_nodes=jnp.tile(jnp.array([e, 0.0]),
+                                                                          (nn, 1)))  # fmt: skip
+    st = ControlState(jnp.zeros(()), jnp.asarray(0), jnp.asarray(0))
+    off = _torso_feedback(ctl, at_ref, st, SimpleNamespace(qpos=jnp.asarray(qpos)), 0.5)
+    assert np.abs(np.asarray(off)).max() < 1e-12
+
+
+def test_torso_feedback_needs_a_free_base(fivelink):
+    from hzdjax.errors import ConfigError
+    from hzdjax.sim.control import make_controller
+
+    with pytest.raises(ConfigError, match="free-floating"):
+        make_controller(fivelink, ControlConfig(torso_gain=0.5))

@@ -13,6 +13,7 @@ import pytest
 from mujoco import mjx
 
 import hzdjax.sim.rollout as ro
+import hzdjax.sim.stand as S
 import hzdjax.sim.wbc as W
 from hzdjax.errors import ModelError
 from hzdjax.solver import Status
@@ -34,7 +35,7 @@ def wbc(digit):
 
 @pytest.fixture(scope="module")
 def stand(wbc):
-    return W.standing(wbc)
+    return S.standing(wbc)
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +130,7 @@ def test_qp_at_standing(digit, wbc, probe):
 
 @pytest.fixture(scope="module")
 def stand_rollout(digit, wbc, stand):
-    f = W.make_stand_rollout(wbc, DURATION, log_dt=0.01)
+    f = S.make_stand_rollout(wbc, DURATION, log_dt=0.01)
     perts = ro.stack([
         ro.nominal(digit),
         ro.nominal(digit, push=PUSH, push_start=0.1, push_duration=0.1),
@@ -181,3 +182,54 @@ def test_physics_step_is_mjx_step(digit, wbc, stand):
     q1, v1, q2, v2 = map(np.asarray, both(jnp.asarray(stand.qpos), jnp.asarray(qvel)))
     np.testing.assert_array_equal(q1, q2)  # measured: identical
     np.testing.assert_array_equal(v1, v2)
+
+
+@pytest.mark.slow
+def test_simulate_stand_cli(tmp_path, stand_rollout, capsys):
+    """``hzdjax simulate --scenario stand``: the fixture's two rollouts (same duration, push
+    and batch: the persistent cache serves the compile), one csv row each."""
+    import csv
+
+    from hzdjax.cli import main
+
+    push = ",".join(f"{x:g}" for x in PUSH) + "@0.1:0.1"
+    rc = main(["simulate", "--scenario", "stand", "--seconds", str(DURATION), "--push", push,
+               "--out", str(tmp_path)])  # fmt: skip
+    assert rc == 0
+    rows = list(csv.DictReader(open(tmp_path / S.STAND_CSV)))
+    assert [r["perturbation"] for r in rows] == ["none", push]
+    for k, r in enumerate(rows):
+        assert r["fell"] == "False"
+        err = np.degrees(stand_rollout.log.torso_error[k].max())
+        assert float(r["max_torso_error_deg"]) == pytest.approx(err, rel=1e-6)
+        assert int(r["qp_unsolved_steps"]) == 0
+    assert "wrote" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--push", "1,2@3:0.2"], ["--push", "'1,2@3:0.2'", "FX,FY,FZ@T:DURATION"]),
+        (["--push", "0,50,0@3:0.2", "--seconds", "2"], ["--push", "starts at 3 s"]),
+        (["--push", "0,50,0@1:0"], ["--push", "duration > 0"]),
+        (["--seconds", "-1"], ["--seconds", "-1"]),
+        (["--push", "0,5,0@1:1", "0,5,0@1:1"], ["given twice"]),
+        (["runs/x"], ["DIR", "no library folder"]),
+    ],
+)
+def test_simulate_stand_bad_input(argv, words, capsys):
+    """Bad input: exit 2, one line naming the option and the value, nothing written."""
+    from hzdjax.cli import main
+
+    assert main(["simulate", "--scenario", "stand", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    for w in words:
+        assert w in err
+
+
+def test_simulate_schedule_needs_dir(capsys):
+    from hzdjax.cli import main
+
+    assert main(["simulate"]) == 2
+    assert "DIR" in capsys.readouterr().err

@@ -59,6 +59,9 @@ mirror:
     - [left_shoulder_yaw, right_shoulder_yaw, -1]
     - [left_elbow, right_elbow, -1]
 limits:
+  base:                     # rad, torso orientation while walking (gait design; the mirror
+    yaw: 0.05               # flips yaw and roll, so they are symmetric): without them the
+    roll: 0.05              # torque-optimal gaits swing the torso +-13 deg in yaw, 16 in roll
   velocity:                 # rad/s: max motor rpm / gear (hip roll and yaw uncertain)
     left_hip_roll: 4.58
     left_hip_yaw: 7.33

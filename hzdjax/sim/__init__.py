@@ -7,7 +7,13 @@ The functions named like their modules are not re-exported (they would shadow th
 ``hzdjax.sim.control.control``, ``hzdjax.sim.floquet.floquet``,
 ``hzdjax.sim.metrics.metrics``."""
 
-from hzdjax.sim.control import (
+import contextlib
+import io
+
+with contextlib.redirect_stdout(io.StringIO()):  # mjx prints "Failed to import warp" (its
+    from mujoco import mjx  # noqa: F401          optional Warp backend, unused here) on import
+
+from hzdjax.sim.control import (  # noqa: E402
     ControlConfig,
     ControlInfo,
     Controller,

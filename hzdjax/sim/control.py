@@ -70,6 +70,8 @@ class ControlConfig(NamedTuple):
     friction_ff: bool = True  # add the sim joints' damping and dry friction (the opt model has
     # neither) along the reference velocity: d dr/dt + f_loss tanh((dr/dt) / FRICTION_V)
     placement_gain: float = 0.0  # s; swing-foot placement by the base velocity error (0: off)
+    torso_gain: float = 0.0  # torso roll/pitch error fed back through the stance hip (0: off,
+    # 1: the whole error; free-floating bases only), see :func:`torso_map`
 
 
 class ControlParams(NamedTuple):
@@ -84,6 +86,7 @@ class ControlParams(NamedTuple):
     kp: jnp.ndarray  # (nu_sim,) joint-side gains of every sim actuator (Nm/rad)
     kd: jnp.ndarray  # (nu_sim,) (Nm s/rad)
     v_nodes: jnp.ndarray  # (nn, 2) the gait's base velocity (world x, y; m/s) at its nodes
+    torso_nodes: jnp.ndarray  # (nn, 2) the gait's base roll and pitch (rad) at its nodes
 
 
 class ControlState(NamedTuple):
@@ -129,12 +132,15 @@ class Controller:
     frictionloss: np.ndarray  # (nu_sim,) sim dof dry friction
     placement: np.ndarray  # (nu, 2) output offset per swing-foot displacement (x, y), left stance
     mirror_y: float  # -1: the mirror flips world y (right stance seen as left), else 1
+    torso: np.ndarray  # (nu, 2) stance-hip output change per torso (roll, pitch) change
 
 
 def make_controller(robot: Robot, config: ControlConfig | None = None) -> Controller:
     config = config or ControlConfig()
     if config.phase not in ("time", "state"):
         raise ConfigError(None, "phase", f"expected 'time' or 'state', got {config.phase!r}")
+    if config.torso_gain != 0.0 and robot.base != "free":
+        raise ConfigError(None, "torso_gain", "torso feedback needs a free-floating base")
     m, opt = robot.sim_mj, robot.opt
     out_names = list(robot.actuators)
     joint_of = [m.joint(int(m.actuator_trnid[a, 0])).name for a in range(m.nu)]
@@ -157,6 +163,7 @@ def make_controller(robot: Robot, config: ControlConfig | None = None) -> Contro
         ctrl_lo=lo, ctrl_hi=hi, P=P, force_threshold=config.touchdown_force * mg,
         damping=m.dof_damping[dadr].copy(), frictionloss=m.dof_frictionloss[dadr].copy(),
         placement=placement_map(robot), mirror_y=-1.0 if flips_y else 1.0,
+        torso=torso_map(robot) if robot.base == "free" else np.zeros((len(out_names), 2)),
     )  # fmt: skip
 
 
@@ -180,6 +187,32 @@ def placement_map(robot: Robot) -> np.ndarray:
         j = int(np.argmax(gain))
         if gain[j] > 1e-6:
             G[j, axis] = 1.0 / J_sw[axis, dof[j]]
+            used.append(j)
+    return G
+
+
+def torso_map(robot: Robot) -> np.ndarray:
+    """(nu, 2): for a change (d roll, d pitch) of the base angles with the stance (left)
+    foot held, the change of the outputs that makes it at the nominal pose, through one
+    stance-leg joint per angle (the one that turns that angle most, from the constrained
+    motion J_base dq_base = -J_joint dq_joint of the stance foot's 6D Jacobian)."""
+    opt = robot.opt
+    kin = hm.forward_kinematics(opt, jnp.asarray(robot.q_nominal))
+    J = np.asarray(hm.all_sites(opt, kin).jac[opt.site_id(robot.contacts["left"].site)])
+    from hzdjax.robot import BASE_JOINTS
+
+    base = np.array([opt.jnt_dofadr[opt.joint_id(j)] for j in BASE_JOINTS])
+    dof = np.array([opt.jnt_dofadr[opt.joint_id(j)] for j in robot.actuators])
+    dbase = -np.linalg.solve(J[:, base], J[:, dof])  # (6, nu) base coordinates per output
+    stance = np.abs(J[:, dof]).max(0) > 1e-9
+    G = np.zeros((len(dof), 2))
+    used: list[int] = []
+    for axis, row in ((0, 5), (1, 4)):  # roll, pitch
+        gain = np.where(stance, np.abs(dbase[row]), 0.0)
+        gain[used] = 0.0
+        j = int(np.argmax(gain))
+        if gain[j] > 1e-6:
+            G[j, axis] = 1.0 / dbase[row, j]
             used.append(j)
     return G
 
@@ -234,11 +267,15 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     kp, kd = _gains(ctl, robot)
     v = np.asarray(gait.v)
     v_nodes = np.stack([v[:, 0], v[:, 1] if robot.base != "planar" else 0.0 * v[:, 0]], 1)
+    q = np.asarray(gait.q)
+    opt = robot.opt
+    angle = lambda j: q[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * q[:, 0]
+    torso_nodes = np.stack([angle("base_roll"), angle("base_pitch")], 1)
     return ControlParams(
         alpha=jnp.asarray(alpha), T=jnp.asarray(T), tau_nodes=jnp.asarray(tau_nodes),
         u_nodes=jnp.asarray(np.asarray(gait.u)[:, order]), theta_plus=jnp.asarray(theta[0]),
         theta_minus=jnp.asarray(theta[-1]), kp=jnp.asarray(kp), kd=jnp.asarray(kd),
-        v_nodes=jnp.asarray(v_nodes),
+        v_nodes=jnp.asarray(v_nodes), torso_nodes=jnp.asarray(torso_nodes),
     )  # fmt: skip
 
 
@@ -340,11 +377,28 @@ def _placement(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed, t
     return G @ (dp * tau), G @ (dp * dtau)
 
 
+def _torso_feedback(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed, tau):
+    """Stance-hip offset -k G e (gait labelling): e the torso's (roll, pitch) minus the
+    gait's at this phase, roll seen in the mirrored world in right stance, k ``torso_gain``;
+    a free joint's quaternion qpos[3:7] gives the measured angles (ZYX, as the opt base)."""
+    k = ctl.config.torso_gain
+    if k == 0.0:
+        return 0.0
+    w, x, y, z = s.qpos[3], s.qpos[4], s.qpos[5], s.qpos[6]
+    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
+    flip = jnp.where(st.stance == RIGHT, ctl.mirror_y, 1.0)
+    ref = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.torso_nodes)
+    e = jnp.stack([flip * roll, pitch]) - ref
+    return -k * jnp.asarray(ctl.torso, e.dtype) @ e
+
+
 def control(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
     """One control update: -> (ControlState, ctrl (nu_sim,), ControlInfo)."""
     st, td = detect_touchdown(ctl, p, st, s)
     tau, dtau = _phase(ctl, p, st, s)
     offset, d_offset = _placement(ctl, p, st, s, tau, dtau)
+    offset = offset + _torso_feedback(ctl, p, st, s, tau)
     r, dr, u_ff = references(ctl, p, st.stance, tau, dtau, offset, d_offset)
     q = s.qpos[ctl.act_qadr]
     dq = s.qvel[ctl.act_dadr]

@@ -1,5 +1,5 @@
-"""A whole-body QP controller (WBC) for Digit standing in double support, in MJX, and batched
-standing rollouts under pushes.
+"""A whole-body QP controller (WBC) for Digit standing in double support, in MJX (the standing
+state and batched standing rollouts under pushes: :mod:`hzdjax.sim.stand`).
 
 At every physics step the controller reads MJX's own quantities of the current state (after
 ``fwd_position`` and ``fwd_velocity``: the dense joint-space mass matrix, ``qfrc_bias``,
@@ -66,7 +66,6 @@ import hzdjax.sim.rollout as ro
 from hzdjax.errors import ConfigError, ModelError
 from hzdjax.robot import Robot
 from hzdjax.solver.qp import QPOptions, QPResiduals, solve_qp
-from hzdjax.solver.results import Status
 
 N_CORNERS = 4  # support points per foot
 ROWS_PER_CORNER = 5  # 4 pyramid facets + f_z >= fz_min
@@ -537,61 +536,7 @@ def control(w: Wbc, m: mjx.Model, d: mjx.Data, target: WbcTarget,
     return ctrl, info
 
 
-# ---- standing: initial state, targets, the physics step ----------------------------------
-class Standing(NamedTuple):
-    qpos: np.ndarray  # (nq,)
-    qvel: np.ndarray  # (nv,)
-    target: WbcTarget
-
-
-SETTLE_OMEGA = 40.0  # rad/s, bandwidth of the joint PD hold that lets the springs settle
-
-
-def _settle(w: Wbc, qpos: np.ndarray, duration: float) -> np.ndarray:
-    """qpos after ``duration`` s of MuJoCo C under a joint PD hold of the actuated joints
-    at their initial angles (kp = I omega^2, kd = 2 I omega, I the joint's mass-matrix
-    diagonal): the springs deflect to carry the load, their ringing decays."""
-    m = w.robot.sim_mj
-    d = mujoco.MjData(m)
-    d.qpos[:] = qpos
-    mujoco.mj_forward(m, d)
-    M = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, M)
-    inertia = np.diag(M)[w.act_dof]
-    kp, kd = inertia * SETTLE_OMEGA**2, 2.0 * inertia * SETTLE_OMEGA
-    q_hold = qpos[w.act_qadr]
-    for _ in range(round(duration / m.opt.timestep)):
-        tau = kp * (q_hold - d.qpos[w.act_qadr]) - kd * d.qvel[w.act_dof]
-        d.ctrl[:] = np.clip(tau / w.gear, w.ctrl_lo, w.ctrl_hi)
-        mujoco.mj_step(m, d)
-    return d.qpos.copy()
-
-
-def standing(w: Wbc, settle: float = 0.2, penetration: float = 0.0) -> Standing:
-    """An initial standing state and its targets. The nominal keyframe, feet ``penetration``
-    (m) into the floor, settled for ``settle`` s (:func:`_settle`; the keyframe's springs
-    are at rest under load), then at rest (qvel = 0). Targets: the torso upright at its
-    yaw, the CoM over the middle of the feet at its height, the actuated joints at the
-    keyframe's angles."""
-    from hzdjax.sim.initial import foot_clearance
-
-    robot, m = w.robot, w.robot.sim_mj
-    qpos = np.array(robot.qpos_nominal_sim)
-    qpos[2] -= foot_clearance(robot, qpos).min() + penetration
-    qpos = _settle(w, qpos, settle) if settle > 0 else qpos
-    d = mujoco.MjData(m)
-    d.qpos[:] = qpos
-    mujoco.mj_forward(m, d)
-    q = d.xquat[w.sim.torso_body]
-    yaw = np.arctan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
-    com = np.append(d.site_xpos[list(w.foot_site), :2].mean(0), d.subtree_com[0, 2])
-    target = WbcTarget(
-        torso_quat=jnp.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]),
-        com=jnp.asarray(com), q_posture=jnp.asarray(robot.qpos_nominal_sim[w.act_qadr]),
-    )  # fmt: skip
-    return Standing(qpos, np.zeros(m.nv), target)
-
-
+# ---- the physics step with the controller in it -------------------------------------
 _INTEGRATORS = {
     int(mujoco.mjtIntegrator.mjINT_EULER): mjx.euler,
     int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST): mjx.implicit,
@@ -611,126 +556,3 @@ def physics_step(w: Wbc, m: mjx.Model, d: mjx.Data, target: WbcTarget, xfrc, cfg
     else:
         d = mjx.sensor_acc(m, mjx.solve(m, d))
     return _INTEGRATORS[int(w.robot.sim_mj.opt.integrator)](m, d), info
-
-
-# ---- batched standing rollouts -------------------------------------------------------------
-class StandLog(NamedTuple):
-    """Per-sample logs, (n_log, ...) for one rollout; QP entries cover the whole block of
-    physics steps since the previous sample (worst case), the others its first step."""
-
-    t: jnp.ndarray
-    torso_error: jnp.ndarray  # () rad, torso orientation error
-    base_height: jnp.ndarray  # () m, torso body origin
-    com: jnp.ndarray  # (3,)
-    foot_pos: jnp.ndarray  # (2, 3) left, right foot sites (m)
-    foot_tilt: jnp.ndarray  # (2,) angle of each sole's normal from vertical (rad)
-    foot_force: jnp.ndarray  # (2,) QP normal force per foot (N)
-    tau: jnp.ndarray  # (nu,) QP torques (Nm)
-    qp_residual: jnp.ndarray  # (4,) max eq, ineq, dual, compl residual over the block
-    qp_iterations: jnp.ndarray  # () int, max over the block
-    qp_unsolved: jnp.ndarray  # () int, steps whose QP ended neither converged nor acceptable
-    saturated: jnp.ndarray  # () int, steps with a clipped ctrl
-    fallen: jnp.ndarray  # () bool, the fall criterion has held at some step so far
-
-
-class StandRollout(NamedTuple):
-    log: StandLog
-    fell: jnp.ndarray  # () bool
-    t_fall: jnp.ndarray  # () s, first step with the fall criterion (inf: none)
-
-
-class FallCriterion(NamedTuple):
-    min_height: float = 0.7  # m, torso origin (Digit stands at ~1.03 m)
-    max_tilt: float = 0.5  # rad, torso z axis from vertical
-
-
-def _fallen(d: mjx.Data, torso: int, fc: FallCriterion):
-    tilt = jnp.arccos(jnp.clip(d.xmat[torso, 2, 2], -1.0, 1.0))
-    return (d.xpos[torso, 2] < fc.min_height) | (tilt > fc.max_tilt)
-
-
-def _sample(w: Wbc, d: mjx.Data, info: WbcInfo, fallen) -> StandLog:
-    torso, feet = w.sim.torso_body, jnp.asarray(w.foot_site)
-    res = jnp.stack(list(info.residuals))
-    ok = (info.status == int(Status.CONVERGED)) | (info.status == int(Status.ACCEPTABLE))
-    return StandLog(
-        t=d.time, torso_error=info.torso_error, base_height=d.xpos[torso, 2], com=info.com,
-        foot_pos=d.site_xpos[feet],
-        foot_tilt=jnp.arccos(jnp.clip(d.site_xmat[feet][:, 2, 2], -1.0, 1.0)),
-        foot_force=info.force[..., 2].sum(-1), tau=info.tau, qp_residual=res,
-        qp_iterations=info.iterations, qp_unsolved=(~ok).astype(int),
-        saturated=info.saturated.any().astype(int), fallen=fallen,
-    )  # fmt: skip
-
-
-def _merge(acc: StandLog, new: StandLog) -> StandLog:
-    """Fold one more physics step into a block's sample."""
-    return acc._replace(
-        qp_residual=jnp.maximum(acc.qp_residual, new.qp_residual),
-        qp_iterations=jnp.maximum(acc.qp_iterations, new.qp_iterations),
-        qp_unsolved=acc.qp_unsolved + new.qp_unsolved, saturated=acc.saturated + new.saturated,
-        fallen=acc.fallen | new.fallen,
-    )  # fmt: skip
-
-
-def stand_one(w: Wbc, cfg: WbcConfig, m: mjx.Model, target: WbcTarget, qpos0, qvel0,
-              pert: ro.Perturbation, n_log: int, log_every: int,
-              fc: FallCriterion) -> StandRollout:  # fmt: skip
-    """One standing rollout of n_log x log_every physics steps (jit/vmap-able)."""
-    d = mjx.make_data(m).replace(qpos=qpos0, qvel=qvel0 + pert.dqvel)
-    tb, nbody = w.sim.torso_body, w.robot.sim_mj.nbody
-
-    def physics(carry, i):
-        d, fell, t_fall, smp = carry
-        xfrc = ro.push_wrench(w.sim, pert, d.time, nbody)
-        t0 = d.time
-        d, info = physics_step(w, m, d, target, xfrc, cfg)
-        now = _fallen(d, tb, fc)
-        t_fall = jnp.where(now & ~fell, t0, t_fall)
-        fell = fell | now
-        new = _sample(w, d, info, fell)._replace(t=t0)
-        smp = jax.lax.cond(i == 0, lambda: new, lambda: _merge(smp, new))
-        return (d, fell, t_fall, smp), None
-
-    # the sample's layout, from one traced step (nothing of it is kept)
-    smp0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(
-        lambda: _sample(w, d, physics_step(w, m, d, target, jnp.zeros((nbody, 6)), cfg)[1],
-                        jnp.asarray(False))))  # fmt: skip
-
-    def block(carry, _):
-        d, fell, t_fall = carry
-        (d, fell, t_fall, smp), _ = jax.lax.scan(physics, (d, fell, t_fall, smp0),
-                                                 jnp.arange(log_every))  # fmt: skip
-        return (d, fell, t_fall), smp
-
-    init = (d, jnp.asarray(False), jnp.asarray(jnp.inf, qpos0.dtype))
-    (d, fell, t_fall), log = jax.lax.scan(block, init, None, length=n_log)
-    return StandRollout(log=log, fell=fell, t_fall=t_fall)
-
-
-def make_stand_rollout(w: Wbc, duration: float, log_dt: float = 0.01,
-                       fall: FallCriterion | None = None):  # fmt: skip
-    """A jitted f(target, qpos0, qvel0, perts, config=None) -> StandRollout with arrays
-    (n_perts, ...): one standing rollout per perturbation (push on the torso, torso mass,
-    friction, initial velocity: :class:`hzdjax.sim.rollout.Perturbation`), the WBC at every
-    physics step; ``config`` (a WbcConfig, traced: no recompilation) defaults to w.config.
-    On a 2-core CPU with jaxlib 0.10.2, batches of 8 or more were seen to hang inside XLA's
-    runtime (benchmarks/bench_wbc.py says more); batches of up to 4 ran every time."""
-    fc = fall or FallCriterion()
-    log_every = max(1, round(log_dt / w.sim.timestep))
-    n_log = int(np.ceil(duration / (log_every * w.sim.timestep)))
-
-    def run(target, qpos0, qvel0, perts, cfg):
-        models, axes = ro.batched_model(w.sim, perts)
-        one = lambda m, pe: stand_one(w, cfg, m, target, qpos0, qvel0, pe, n_log, log_every, fc)
-        return jax.vmap(one, in_axes=(axes, 0))(models, perts)
-
-    jitted = jax.jit(run)
-
-    def f(target, qpos0, qvel0, perts, config: WbcConfig | None = None) -> StandRollout:
-        cfg = w.config if config is None else config
-        if not any(isinstance(v, jax.core.Tracer) for v in cfg):
-            check_config(cfg)
-        return jitted(target, qpos0, qvel0, perts, jax.tree.map(jnp.asarray, cfg))
-
-    return f
