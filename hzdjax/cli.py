@@ -5,6 +5,7 @@
                         [--devices all|N]
                                           solve a grid of gaits, write the gait library
     hzdjax validate DIR [--steps N] [--perturb SPEC ...] [--phase time|state]
+                        [--controller pd|wbc]
                                           roll out the library's converged gaits in MJX,
                                           write validation.csv and heatmaps
     hzdjax simulate DIR [--speeds A:B] [--steps N] [--step-length L]
@@ -119,11 +120,13 @@ def _cmd_validate(args) -> int:
     from hzdjax.sim.validate import validate
 
     perts = args.perturb or ["none"]
-    v = validate(args.dir, steps=args.steps, perturbations=perts, phase=args.phase)
+    v = validate(args.dir, steps=args.steps, perturbations=perts, phase=args.phase,
+                 controller=args.controller)  # fmt: skip
     rate = f"{100 * v.pass_rate:.1f} %" if v.rows else "n/a"
     n_pass = sum(r["passed"] for r in v.rows)
     print(f"validated {v.n_validated} of {v.n_gaits} gaits (converged) x {len(perts)} "
-          f"perturbations, {args.steps} steps, phase {args.phase}")  # fmt: skip
+          f"perturbations, {args.steps} steps, phase {args.phase}, controller "
+          f"{args.controller}")  # fmt: skip
     print(f"{'perturbation':<32}{'rows':>6}{'passed':>8}{'pass rate':>11}")
     for p in perts:
         rs = [r for r in v.rows if r["perturbation"] == p.strip()]
@@ -241,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="none (default), push:FX,FY,FZ@T:DURATION, mass:SCALE, friction:SCALE",
     )
     v.add_argument("--phase", choices=("time", "state"), default="state", help="controller phase")
+    v.add_argument("--controller", choices=("pd", "wbc"), default="pd",
+                   help="pd: HZD output PD (validation.csv); wbc: whole-body QP, free-floating "
+                   "flat-footed robots (validation_wbc.csv)")  # fmt: skip
     v.set_defaults(func=_cmd_validate)
     m = sub.add_parser("simulate", help="walk a speed schedule by switching library gaits, "
                        "or stand under pushes (--scenario stand)")  # fmt: skip

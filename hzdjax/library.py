@@ -520,18 +520,18 @@ def info(folder) -> str:
         )
     files = sorted(p.name for p in d.iterdir() if not p.name.startswith("."))
     lines.append("files: " + ", ".join(files))
-    val = d / "validation.csv"
-    if val.is_file():
-        lines.append(_validation_line(val))
+    for name, ctl in (("validation.csv", "pd"), ("validation_wbc.csv", "wbc")):
+        if (d / name).is_file():
+            lines.append(_validation_line(d / name, ctl))
     return "\n".join(lines)
 
 
-def _validation_line(path: Path) -> str:
+def _validation_line(path: Path, controller: str = "pd") -> str:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     col = next((c for c in ("passed", "pass", "ok", "success") if rows and c in rows[0]), None)
     if col is None:
-        return f"validation.csv: {len(rows)} rows (no passed column)"
+        return f"{path.name}: {len(rows)} rows (no passed column)"
     n = sum(str(r[col]).strip().lower() in ("1", "true", "yes", "pass", "passed") for r in rows)
     rate = n / len(rows) if rows else float("nan")
-    return f"validation: {n} of {len(rows)} gaits passed ({100 * rate:.1f} %)"
+    return f"validation ({controller}): {n} of {len(rows)} rows passed ({100 * rate:.1f} %)"

@@ -377,9 +377,9 @@ def test_placement_moves_the_swing_foot_along_the_velocity_error(digit):
 
 def test_torso_map_turns_the_torso(digit):
     """torso_map: an output change G[:, a] eps with the stance foot held (the base found by
-    Newton on MuJoCo's opt model: mj_kinematics, mj_comPos, mj_jacSite) turns the base roll (a = 0) or
-    pitch (a = 1) by eps, the other angle by under 1 % of eps (the hip axes are not exactly
-    the base's)."""
+    Newton on MuJoCo's opt model: mj_kinematics, mj_comPos, mj_jacSite) turns the base roll
+    (a = 0) or pitch (a = 1) by eps, the other angle by under 1 % of eps (the hip axes are
+    not exactly the base's)."""
     from hzdjax.sim.control import torso_map
 
     G = torso_map(digit)
@@ -426,14 +426,14 @@ def test_torso_feedback_sign(digit):
     ctl = make_controller(digit, ControlConfig(torso_gain=k))
     G = torso_map(digit)
     nn = 3
-    p = SimpleNamespace(tau_nodes=jnp.linspace(0, 1, nn), torso_nodes=jnp.zeros((nn, 2)))
+    p = SimpleNamespace(tau_nodes=jnp.linspace(0, 1, nn), torso_nodes=jnp.zeros((nn, 3)))
     qpos = np.zeros(digit.sim_mj.nq)
     qpos[3:7] = [np.cos(e / 2), np.sin(e / 2), 0.0, 0.0]  # roll e about world x
     for stance, flip in ((0, 1.0), (1, -1.0)):
         st = ControlState(jnp.zeros(()), jnp.asarray(stance), jnp.asarray(0))
         off = _torso_feedback(ctl, p, st, SimpleNamespace(qpos=jnp.asarray(qpos)), 0.5)
         np.testing.assert_allclose(np.asarray(off), -k * G @ [flip * e, 0.0], atol=1e-12)
-    at_ref = SimpleNamespace(tau_nodes=p.tau_nodes, torso_nodes=jnp.tile(jnp.array([e, 0.0]),
+    at_ref = SimpleNamespace(tau_nodes=p.tau_nodes, torso_nodes=jnp.tile(jnp.array([e, 0.0, 0.0]),
                                                                           (nn, 1)))  # fmt: skip
     st = ControlState(jnp.zeros(()), jnp.asarray(0), jnp.asarray(0))
     off = _torso_feedback(ctl, at_ref, st, SimpleNamespace(qpos=jnp.asarray(qpos)), 0.5)

@@ -245,7 +245,7 @@ def test_infeasible_point_not_converged(sweep_b, capsys):
         (sweep_b / "validation.csv").unlink()
     out = capsys.readouterr().out
     assert "converged" in out and far["status"] in out and "library.h5" in out
-    assert "1 of 2 gaits passed (50.0 %)" in out
+    assert "validation (pd): 1 of 2 rows passed (50.0 %)" in out
 
 
 # ---- interrupt and resume -----------------------------------------------------------------

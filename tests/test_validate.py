@@ -90,7 +90,7 @@ def test_info_shows_pass_rate(library, validated, capsys):
     assert cli.main(["info", str(library)]) == 0
     out = capsys.readouterr().out
     assert "validation.csv" in out
-    assert "validation: 1 of 2" in out and "50.0 %" in out
+    assert "validation (pd): 1 of 2" in out and "50.0 %" in out
 
 
 @pytest.mark.parametrize(
@@ -102,6 +102,15 @@ def test_bad_perturb_exits_2(tmp_path, spec, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "--perturb" in err and repr(spec) in err
+
+
+def test_bad_controller_exits_2(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:  # argparse's choices
+        cli.main(["validate", str(tmp_path), "--controller", "lqr"])
+    assert e.value.code == 2 and "lqr" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="--controller"):
+        validate(tmp_path, controller="lqr")
+    assert not (tmp_path / VALIDATION).exists()
 
 
 def test_parse_perturbation():

@@ -86,7 +86,7 @@ class ControlParams(NamedTuple):
     kp: jnp.ndarray  # (nu_sim,) joint-side gains of every sim actuator (Nm/rad)
     kd: jnp.ndarray  # (nu_sim,) (Nm s/rad)
     v_nodes: jnp.ndarray  # (nn, 2) the gait's base velocity (world x, y; m/s) at its nodes
-    torso_nodes: jnp.ndarray  # (nn, 2) the gait's base roll and pitch (rad) at its nodes
+    torso_nodes: jnp.ndarray  # (nn, 3) the gait's base roll, pitch, yaw (rad) at its nodes
 
 
 class ControlState(NamedTuple):
@@ -270,7 +270,7 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     q = np.asarray(gait.q)
     opt = robot.opt
     angle = lambda j: q[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * q[:, 0]
-    torso_nodes = np.stack([angle("base_roll"), angle("base_pitch")], 1)
+    torso_nodes = np.stack([angle("base_roll"), angle("base_pitch"), angle("base_yaw")], 1)
     return ControlParams(
         alpha=jnp.asarray(alpha), T=jnp.asarray(T), tau_nodes=jnp.asarray(tau_nodes),
         u_nodes=jnp.asarray(np.asarray(gait.u)[:, order]), theta_plus=jnp.asarray(theta[0]),
@@ -389,7 +389,7 @@ def _torso_feedback(ctl: Controller, p: ControlParams, st: ControlState, s: Sens
     pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
     flip = jnp.where(st.stance == RIGHT, ctl.mirror_y, 1.0)
     ref = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.torso_nodes)
-    e = jnp.stack([flip * roll, pitch]) - ref
+    e = jnp.stack([flip * roll, pitch]) - ref[:2]
     return -k * jnp.asarray(ctl.torso, e.dtype) @ e
 
 

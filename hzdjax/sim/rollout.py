@@ -299,11 +299,25 @@ def step_params(params: ControlParams, steps) -> ControlParams:
     return jax.tree.map(lambda a: a[jnp.minimum(steps, a.shape[0] - 1)], params)
 
 
+def pd_step(sx: SimSetup):
+    """The default rollout step: the PD output controller (:func:`control`), mjx.step.
+    A step is (m, d, params, state, Observed, xfrc) -> (d, state, ControlInfo)."""
+
+    def step(m, d, pr, cs, ob, xfrc):
+        cs, ctrl, info = control(sx.ctl, pr, cs, ob.sensed)
+        return mjx.step(m, d.replace(ctrl=ctrl, xfrc_applied=xfrc)), cs, info
+
+    return step
+
+
 def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qvel0,
                     pert: Perturbation, n_log: int, log_every: int,
-                    scheduled: bool = False) -> Rollout:  # fmt: skip
+                    scheduled: bool = False, step=None) -> Rollout:  # fmt: skip
     """One MJX rollout of n_log * log_every physics steps (jit/vmap-able). ``scheduled``:
-    params carry a leading step axis and step k (counted in touchdowns) uses params[k]."""
+    params carry a leading step axis and step k (counted in touchdowns) uses params[k].
+    ``step``: the controller and physics step (default :func:`pd_step`; the whole-body QP:
+    :func:`hzdjax.sim.wbc_walk.make_walk_step`)."""
+    step = pd_step(sx) if step is None else step
     d = _init_mjx(sx, m, qpos0, qvel0 + pert.dqvel)
     cs = initial_control_state(qpos0.dtype)
     ob0 = sense_mjx(sx, d)
@@ -314,12 +328,11 @@ def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qv
         d, cs, ev, smp = carry
         ob = sense_mjx(sx, d)
         pr = step_params(params, cs.steps) if scheduled else params
-        cs, ctrl, info = control(sx.ctl, pr, cs, ob.sensed)
+        d, cs, info = step(m, d, pr, cs, ob, push_wrench(sx, pert, d.time, nbody))
         ev = _record(ev, cs.steps, info.touchdown, ob, cs.stance)
         new = _sample(sx, ob, info, cs)
         smp = jax.tree.map(lambda a, b: jnp.where(i == 0, a, b), new, smp)
-        d = d.replace(ctrl=ctrl, xfrc_applied=push_wrench(sx, pert, d.time, nbody))
-        return (mjx.step(m, d), cs, ev, smp), None
+        return (d, cs, ev, smp), None
 
     pr0 = step_params(params, 0) if scheduled else params
     shapes = jax.eval_shape(lambda: _sample_shape(sx, pr0, cs, ob0))
@@ -339,18 +352,20 @@ def _sample_shape(sx, params, cs, ob) -> Log:
     return _sample(sx, ob, info, cs)
 
 
-def make_rollout(sx: SimSetup, duration: float, log_dt: float = 0.01, scheduled: bool = False):
+def make_rollout(sx: SimSetup, duration: float, log_dt: float = 0.01, scheduled: bool = False,
+                 step=None):  # fmt: skip
     """A jitted batched rollout f(params, qpos0, qvel0, perts) -> Rollout with arrays
     (n_gaits, n_perts, ...): params/qpos0/qvel0 batched over gaits (axis 0), perturbations
     (batched Perturbation) shared by every gait. ``scheduled``: each gait's params carry a
-    step axis after the gait axis (a schedule of gaits, see :func:`step_params`)."""
+    step axis after the gait axis (a schedule of gaits, see :func:`step_params`). ``step``:
+    see :func:`rollout_mjx_one`."""
     log_every = max(1, round(log_dt / sx.timestep))
     n_log = int(np.ceil(duration / (log_every * sx.timestep)))
 
     def run(params, qpos0, qvel0, perts):
         models, axes = batched_model(sx, perts)
         one = lambda m, pr, q, v, pe: rollout_mjx_one(sx, m, pr, q, v, pe, n_log, log_every,
-                                                      scheduled)  # fmt: skip
+                                                      scheduled, step)  # fmt: skip
         over_perts = jax.vmap(one, in_axes=(axes, None, None, None, 0))
         over_gaits = jax.vmap(over_perts, in_axes=(None, 0, 0, 0, None))
         return over_gaits(models, params, qpos0, qvel0, perts)

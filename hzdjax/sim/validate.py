@@ -27,6 +27,17 @@ import numpy as np
 from hzdjax.errors import ConfigError, HzdError
 
 VALIDATION = "validation.csv"
+CONTROLLERS = ("pd", "wbc")  # the HZD output PD controller, the whole-body QP (Digit)
+
+
+def output_name(name: str, controller: str) -> str:
+    """validation.csv, heatmap_pass_rate.png... for pd; validation_wbc.csv... for wbc."""
+    if controller == "pd":
+        return name
+    stem, dot, ext = name.rpartition(".")
+    return f"{stem}_{controller}{dot}{ext}"
+
+
 HEATMAPS = ("pass_rate", "speed_error")
 DURATION_FACTOR = 1.5  # rollout length per step, in units of T (state-phase steps are longer)
 METRIC_COLUMNS = (
@@ -139,9 +150,12 @@ def load_gaits(path: Path, idx) -> list:
     return gaits
 
 
-def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "state") -> Validation:
+def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "state",
+             controller: str = "pd") -> Validation:  # fmt: skip
     """Roll out every converged gait of ``folder``'s library under ``perturbations`` (specs)
-    for ``steps`` steps; write validation.csv and the heatmaps (atomically)."""
+    for ``steps`` steps under ``controller`` (pd: the HZD output PD, wbc: the whole-body
+    QP); write validation.csv and the heatmaps (atomically; ``_wbc`` before the extension
+    for the QP controller)."""
     import hzdjax
 
     d = Path(folder)
@@ -149,6 +163,8 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
         raise ConfigError(None, "--steps", f"{steps!r}: need an integer >= 1")
     if phase not in ("time", "state"):
         raise ConfigError(None, "--phase", f"{phase!r}: time or state")
+    if controller not in CONTROLLERS:
+        raise ConfigError(None, "--controller", f"{controller!r}: pd or wbc")
     specs = parse_perturbations(perturbations)
     if not d.is_dir():
         raise HzdError(d, "validate", "not a folder" if d.exists() else "folder not found")
@@ -159,7 +175,7 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     idx = np.flatnonzero(lib.table["status"] == "converged")
     rows = []
     if len(idx):
-        m = _simulate(lib, idx, specs, int(steps), phase)
+        m = _simulate(lib, idx, specs, int(steps), phase, controller)
         for a, i in enumerate(idx):
             t = lib.table[i]
             for b, sp in enumerate(specs):
@@ -178,10 +194,10 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
                 rows.append(row)
     from hzdjax.sweep.runner import write_atomic
 
-    path = d / VALIDATION
+    path = d / output_name(VALIDATION, controller)
     text = _csv(list(lib.axes), rows)
     write_atomic(path, lambda f: f.write(text.encode()))
-    maps = write_heatmaps(d, lib, rows, specs)
+    maps = write_heatmaps(d, lib, rows, specs, controller)
     return Validation(path, tuple(maps), len(lib), len(idx), rows)
 
 
@@ -219,7 +235,7 @@ def rollout_inputs(lib, idx, phase: str) -> RolloutInputs:
     return RolloutInputs(robot, prob, gaits, sx, params, qpos, qvel)
 
 
-def _simulate(lib, idx, specs, steps: int, phase: str):
+def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd"):
     """Metrics (numpy, (n_gaits, n_perts)) of one batched MJX call."""
     import jax
     import jax.numpy as jnp
@@ -230,7 +246,13 @@ def _simulate(lib, idx, specs, steps: int, phase: str):
     robot, _, gaits, sx, params, qpos, qvel = rollout_inputs(lib, idx, phase)
     perts = ro.stack([ro.nominal(robot, **sp.kw) for sp in specs])
     duration = steps * float(max(g.T for g in gaits)) * DURATION_FACTOR
-    out = ro.make_rollout(sx, duration)(params, qpos, qvel, perts)
+    step = None
+    if controller == "wbc":
+        from hzdjax.sim.wbc import make_wbc
+        from hzdjax.sim.wbc_walk import make_walk_step
+
+        step = make_walk_step(make_wbc(robot), sx.ctl)
+    out = ro.make_rollout(sx, duration, step=step)(params, qpos, qvel, perts)
     t = lib.table[idx]
     m = batch_metrics(out, jnp.asarray(t["step_length"]), jnp.asarray(t["speed"]), steps)
     return jax.tree.map(np.asarray, m)
@@ -242,7 +264,7 @@ def _csv(axes, rows) -> str:
     return csv_text(["gait", *axes, "perturbation", *METRIC_COLUMNS], rows)
 
 
-def write_heatmaps(out: Path, lib, rows, specs) -> list[Path]:
+def write_heatmaps(out: Path, lib, rows, specs, controller: str = "pd") -> list[Path]:
     """heatmap_pass_rate.png (fraction of the perturbations passed) and
     heatmap_speed_error.png (relative speed error under the first perturbation) over the
     first two axes (rows: the first axis, columns: the second), as the library's heatmaps:
@@ -273,13 +295,14 @@ def write_heatmaps(out: Path, lib, rows, specs) -> list[Path]:
         if what == "pass_rate":
             kw = {"cmap": "RdYlGn", "vmin": 0.0, "vmax": 1.0}
             title = f"pass rate (over {len(specs)} perturbation{'s' * (len(specs) > 1)})"
+            title = f"{controller}: {title}"
         else:
             finite = vals[np.isfinite(vals)]
             lim = max(float(np.abs(finite).max()) if finite.size else 0.0, 0.1)
             kw = {"cmap": "RdBu_r", "vmin": -lim, "vmax": lim}
-            title = f"speed error (relative, {first})"
+            title = f"{controller}: speed error (relative, {first})"
         im = ax.imshow(vals, origin="lower", aspect="auto", **kw)
         fig.colorbar(im, ax=ax)
-        paths.append(save_heatmap(fig, ax, names, values, f"{title}{note}",
-                                  out / f"heatmap_{what}.png"))  # fmt: skip
+        png = out / output_name(f"heatmap_{what}.png", controller)
+        paths.append(save_heatmap(fig, ax, names, values, f"{title}{note}", png))
     return paths

@@ -92,6 +92,11 @@ class WbcConfig(NamedTuple):
     w_height: float = 10.0
     w_momentum: float = 0.01
     w_posture: float = 0.01  # low: in double support the torso and CoM tasks fix the legs
+    # walking (hzdjax.sim.wbc_walk): the actuated joints track the gait's references,
+    # qdd -> ddr + kp (r - q) + kd (dr - qd), under the torso task (w_torso)
+    kp_track: float = 400.0
+    kd_track: float = 40.0
+    w_track: float = 1.0
     w_qdd: float = 1e-5
     w_tau: float = 1e-3
     w_force: float = 1e-4
@@ -405,24 +410,22 @@ class Layout(NamedTuple):
         return self.nv + self.nu + self.nf + self.nh
 
 
-def _layout(w: Wbc) -> Layout:
-    return Layout(w.nv, w.nu, w.nf, w.nh)
+def _layout(w: Wbc, feet: int = 2) -> Layout:
+    return Layout(w.nv, w.nu, feet * N_CORNERS * 3, w.nh)
 
 
-def _cost(w: Wbc, cfg: WbcConfig, d: mjx.Data, target: WbcTarget, tasks, lay: Layout):
-    """(H, g) of sum_t w_t |J_t qdd + bias_t - a_t|^2 / 2 and the regularisation."""
+def _cost(w: Wbc, cfg: WbcConfig, d: mjx.Data, tasks, lay: Layout, w_joint, a_joint):
+    """(H, g) of sum_t w_t |J_t qdd + bias_t - a_t|^2 / 2, the actuated joints' task
+    w_joint |qdd[act] - a_joint|^2 / 2 and the regularisation."""
     dt = d.qpos.dtype
     Hq = cfg.w_qdd * jnp.eye(lay.nv, dtype=dt)
     gq = jnp.zeros(lay.nv, dt)
     for wt, rows, a in tasks:
         Hq = Hq + wt * rows.J.T @ rows.J
         gq = gq + wt * rows.J.T @ (rows.bias - a)
-    act = jnp.asarray(w.act_dof)  # posture: qdd[act] -> kp (q* - q) - kd qd
-    q, qd = d.qpos[jnp.asarray(w.act_qadr)], d.qvel[act]
-    Hq = Hq.at[act, act].add(cfg.w_posture)
-    gq = gq.at[act].add(
-        -cfg.w_posture * (cfg.kp_posture * (target.q_posture - q) - cfg.kd_posture * qd)
-    )
+    act = jnp.asarray(w.act_dof)
+    Hq = Hq.at[act, act].add(w_joint)
+    gq = gq.at[act].add(-w_joint * a_joint)
     diag = jnp.concatenate([jnp.full(lay.nu, cfg.w_tau, dt), jnp.full(lay.nf, cfg.w_force, dt),
                             jnp.full(lay.nh, cfg.w_lam, dt)])  # fmt: skip
     H = jnp.zeros((lay.n, lay.n), dt).at[: lay.nv, : lay.nv].set(Hq)
@@ -510,7 +513,10 @@ def build_qp(w: Wbc, cfg: WbcConfig, m: mjx.Model, d: mjx.Data, target: WbcTarge
     Jc, feet = contact_rows(w, k, d)
     loops, r_loop = loop_rows(w, k, d)
     tasks = _tasks(cfg, d, target, d.xquat[tb], torso, cen)
-    H, g = _cost(w, cfg, d, target, tasks, lay)
+    act = jnp.asarray(w.act_dof)  # posture: qdd[act] -> kp (q* - q) - kd qd
+    q, qd = d.qpos[jnp.asarray(w.act_qadr)], d.qvel[act]
+    a_post = cfg.kp_posture * (target.q_posture - q) - cfg.kd_posture * qd
+    H, g = _cost(w, cfg, d, tasks, lay, cfg.w_posture, a_post)
     A, b = _equalities(w, cfg, d, mjx.full_m(m, d), Jc, feet, loops, r_loop, lay)
     C, lo, hi = inequality_rows(w, cfg, lay, H.dtype)
     err = jnp.linalg.norm(_quat_err(d.xquat[tb], target.torso_quat))
@@ -521,11 +527,14 @@ def control(w: Wbc, m: mjx.Model, d: mjx.Data, target: WbcTarget,
             cfg: WbcConfig | None = None):  # fmt: skip
     """One WBC update at the state of ``d`` -> (ctrl (nu,), WbcInfo)."""
     cfg = w.config if cfg is None else cfg
-    lay = _layout(w)
-    t = build_qp(w, cfg, m, d, target)
+    return solve_terms(w, build_qp(w, cfg, m, d, target), _layout(w))
+
+
+def solve_terms(w: Wbc, t: Terms, lay: Layout):
+    """Solve a built QP -> (ctrl (nu,), WbcInfo); ctrl = tau / gear, clipped."""
     sol = solve_qp(*t.qp, w.qp)
     tau = sol.x[lay.nv : lay.nv + lay.nu]
-    f = sol.x[lay.nv + lay.nu : lay.nv + lay.nu + lay.nf].reshape(2, N_CORNERS, 3)
+    f = sol.x[lay.nv + lay.nu : lay.nv + lay.nu + lay.nf].reshape(-1, N_CORNERS, 3)
     raw = tau / jnp.asarray(w.gear, tau.dtype)
     ctrl = jnp.clip(raw, jnp.asarray(w.ctrl_lo, tau.dtype), jnp.asarray(w.ctrl_hi, tau.dtype))
     info = WbcInfo(
@@ -547,9 +556,15 @@ _INTEGRATORS = {
 def physics_step(w: Wbc, m: mjx.Model, d: mjx.Data, target: WbcTarget, xfrc, cfg=None):
     """mjx.step with the controller between the velocity and the actuation stages, so it
     sees the current state's quantities without a second forward pass -> (d, WbcInfo)."""
+    return controlled_step(w, m, d, lambda d: control(w, m, d, target, cfg), xfrc)
+
+
+def controlled_step(w: Wbc, m: mjx.Model, d: mjx.Data, ctrl_fn, xfrc):
+    """mjx.step with ``ctrl_fn(d) -> (ctrl, info)`` called after fwd_position and
+    fwd_velocity -> (d, info)."""
     d = mjx.sensor_pos(m, mjx.fwd_position(m, d))
     d = mjx.sensor_vel(m, mjx.fwd_velocity(m, d))
-    ctrl, info = control(w, m, d, target, cfg)
+    ctrl, info = ctrl_fn(d)
     d = mjx.fwd_acceleration(m, mjx.fwd_actuation(m, d.replace(ctrl=ctrl, xfrc_applied=xfrc)))
     if d._impl.efc_J.size == 0:  # as mjx.forward: no constraint rows, nothing to solve
         d = d.replace(qacc=d.qacc_smooth)

@@ -1,0 +1,124 @@
+"""The whole-body QP controller (:mod:`hzdjax.sim.wbc`) walking a gait: single support on
+the stance foot, the gait's references from the HZD controller's phase, touchdown detection
+and mirrored stance switching (:mod:`hzdjax.sim.control`), as a rollout step for
+:func:`hzdjax.sim.rollout.make_rollout` (``hzdjax validate DIR --controller wbc``).
+
+At every physics step: the touchdown check and the phase tau (the SimSetup's ControlConfig:
+state or time phase), the outputs' references r, dr/dt and d2r/dt2 = B''(tau) (dtau/dt)^2
+(mirrored in right stance; the arms hold their angles), the gait's torso orientation at tau
+(base roll, pitch, yaw; roll and yaw mirrored in right stance). The QP is the standing one
+with the swing foot's rows and forces removed::
+
+    x = [qdd (nv), tau (nu), f (1 foot x 4 corners x 3), lam]
+    M qdd + qfrc_bias - qfrc_passive = S' tau + Jc_st' f + J_h' lam
+    J_st qdd + Jdot_st qd = 0          (the stance foot stays flat)
+    loop closures, rigid springs       (as standing)
+
+tasks: torso orientation (w_torso; PD towards the gait's torso), the actuated joints
+(w_track; qdd -> d2r + kp_track (r - q) + kd_track (dr - qd)), centroidal angular
+momentum damping (w_momentum); inequalities: the stance corners' friction pyramids and
+torque limits. The torso task outweighs the joints': the stance leg gives way to keep the
+torso on the gait's (the sim's leaf springs deflect under load, the gait's model has none).
+Touchdown is instantaneous here: no double-support phase, no impact map in the QP.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+import hzdjax.hzd.curves as bz
+import hzdjax.sim.control as C
+import hzdjax.sim.wbc as W
+
+
+class WalkTarget(NamedTuple):
+    stance: jnp.ndarray  # () int, C.LEFT or C.RIGHT
+    torso_quat: jnp.ndarray  # (4,) desired torso orientation (w, x, y, z), world
+    q_ref: jnp.ndarray  # (nu,) desired angles of every sim actuator's joint (rad)
+    dq_ref: jnp.ndarray  # (nu,)
+    ddq_ref: jnp.ndarray  # (nu,)
+
+
+def walk_qp(w: W.Wbc, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data, t: WalkTarget) -> W.Terms:
+    """The single-support QP at the state of ``d`` (fwd_position and fwd_velocity done)."""
+    lay = W._layout(w, feet=1)
+    k = W.kinematics(w, m, d)
+    tb = w.sim.torso_body
+    torso = W.point_jac(w, k, d.xpos[tb], tb)
+    cen = W.centroidal_rows(w, m, k, d)
+    Jc, feet = W.contact_rows(w, k, d)
+    left = t.stance == C.LEFT
+    n = W.N_CORNERS * 3
+    Jc_st = jnp.where(left, Jc[:n], Jc[n:])
+    feet_st = W.Rows(jnp.where(left, feet.J[:6], feet.J[6:]),
+                     jnp.where(left, feet.bias[:6], feet.bias[6:]))  # fmt: skip
+    loops, r_loop = W.loop_rows(w, k, d)
+    e = W._quat_err(d.xquat[tb], t.torso_quat)
+    omega = torso.Jr @ d.qvel
+    tasks = [
+        (cfg.w_torso, W.Rows(torso.Jr, torso.ar), -cfg.kp_torso * e - cfg.kd_torso * omega),
+        (cfg.w_momentum, cen.k, -cfg.kd_momentum * cen.h),
+    ]
+    act = jnp.asarray(w.act_dof)
+    q, qd = d.qpos[jnp.asarray(w.act_qadr)], d.qvel[act]
+    a_joint = t.ddq_ref + cfg.kp_track * (t.q_ref - q) + cfg.kd_track * (t.dq_ref - qd)
+    H, g = W._cost(w, cfg, d, tasks, lay, cfg.w_track, a_joint)
+    A, b = W._equalities(w, cfg, d, mjx.full_m(m, d), Jc_st, feet_st, loops, r_loop, lay)
+    Cm, lo, hi = W.inequality_rows(w, cfg, lay, H.dtype)
+    return W.Terms(W.QP(H, g, A, b, Cm, lo, hi), jnp.linalg.norm(e), cen.c)
+
+
+def _quat_zyx(yaw, pitch, roll):
+    """Quaternion (w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll) (the opt model's base)."""
+    cy, sy = jnp.cos(yaw / 2), jnp.sin(yaw / 2)
+    cp, sp = jnp.cos(pitch / 2), jnp.sin(pitch / 2)
+    cr, sr = jnp.cos(roll / 2), jnp.sin(roll / 2)
+    return jnp.stack([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
+                      cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr])  # fmt: skip
+
+
+def walk_target(ctl: C.Controller, p: C.ControlParams, stance, tau, dtau) -> WalkTarget:
+    """References of every sim actuator and the torso at phase tau (see the module notes)."""
+    r, dr, _ = C.references(ctl, p, stance, tau, dtau)
+    ddr = bz.bezier(p.alpha, tau, 2) * dtau**2
+    right = stance == C.RIGHT
+    ddr = jnp.where(right, jnp.asarray(ctl.P, ddr.dtype) @ ddr, ddr)
+    held = jnp.asarray(ctl.out_of_act < 0)
+    oi = jnp.asarray(np.maximum(ctl.out_of_act, 0))
+    ang = jnp.stack([jnp.interp(tau, p.tau_nodes, p.torso_nodes[:, i]) for i in range(3)])
+    flip = jnp.where(right, ctl.mirror_y, 1.0)
+    return WalkTarget(
+        stance=stance, torso_quat=_quat_zyx(flip * ang[2], ang[1], flip * ang[0]),
+        q_ref=jnp.where(held, jnp.asarray(ctl.q_hold, r.dtype), r[oi]),
+        dq_ref=jnp.where(held, 0.0, dr[oi]), ddq_ref=jnp.where(held, 0.0, ddr[oi]),
+    )  # fmt: skip
+
+
+def make_walk_step(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = None):
+    """A rollout step (m, d, params, state, observed, xfrc) -> (d, state, ControlInfo) for
+    :func:`hzdjax.sim.rollout.make_rollout`: touchdown and phase from ``ctl`` (the
+    SimSetup's controller), the walking QP, one physics step."""
+    cfg = w.config if cfg is None else cfg
+
+    def step(m, d, p: C.ControlParams, cs: C.ControlState, ob, xfrc):
+        s = ob.sensed
+        cs, td = C.detect_touchdown(ctl, p, cs, s)
+        tau, dtau = C._phase(ctl, p, cs, s)
+        t = walk_target(ctl, p, cs.stance, tau, dtau)
+        lay = W._layout(w, feet=1)
+        d, wi = W.controlled_step(
+            w, m, d, lambda dd: W.solve_terms(w, walk_qp(w, cfg, m, dd, t), lay), xfrc
+        )
+        r = jnp.where(jnp.asarray(ctl.out_of_act >= 0), t.q_ref, 0.0)[jnp.asarray(ctl.sim_of_out)]
+        err = s.qpos[jnp.asarray(ctl.act_qadr)][jnp.asarray(ctl.sim_of_out)] - r
+        ctrl = jnp.clip(wi.tau / jnp.asarray(w.gear, wi.tau.dtype),
+                        jnp.asarray(w.ctrl_lo, wi.tau.dtype),
+                        jnp.asarray(w.ctrl_hi, wi.tau.dtype))  # fmt: skip
+        info = C.ControlInfo(tau=tau, error=err, saturated=wi.saturated, touchdown=td, ctrl=ctrl)
+        return d, cs, info
+
+    return step
