@@ -233,3 +233,75 @@ def test_simulate_schedule_needs_dir(capsys):
 
     assert main(["simulate"]) == 2
     assert "DIR" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def digit_gait(digit):
+    """The IPOPT Digit gait (benchmarks/results/gait_ipopt-digit.npy), its problem."""
+    from pathlib import Path
+
+    from hzdjax.collocation import GaitConfig, GaitProblem
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks/results/gait_ipopt-digit.npy"
+    prob = GaitProblem(digit, GaitConfig(n_intervals=10))
+    z = np.load(path)
+    if z.shape[0] != prob.nlp.n:
+        pytest.skip(f"{path.name} has {z.shape[0]} variables, the NLP {prob.nlp.n}")
+    return prob, prob.unpack(z)
+
+
+@pytest.mark.slow
+def test_walking_qp_at_the_gait_start(digit, wbc, digit_gait):
+    """The single-support QP at the gait's first node (sim state, springs at rest): solved,
+    residuals below tolerance, torques inside their limits, the stance foot's acceleration
+    rows hold, all the weight on the stance (left) corners."""
+    from hzdjax.sim.control import ControlConfig, control_params
+    from hzdjax.sim.initial import initial_state
+    from hzdjax.sim.wbc_walk import walk_qp, walk_target
+
+    prob, g = digit_gait
+    sx = ro.setup(digit, ControlConfig(phase="time"))
+    p = control_params(sx.ctl, digit, prob, g)
+    st = initial_state(digit, g)
+    mx = wbc.sim.mx
+
+    @jax.jit
+    def solve(qpos, qvel):
+        d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel)
+        d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+        t = walk_target(sx.ctl, p, jnp.asarray(0), 0.0, 1.0 / p.T)
+        terms = walk_qp(wbc, wbc.config, mx, d, t)
+        return terms, W.solve_terms(wbc, terms, W._layout(wbc, feet=1))
+
+    terms, (ctrl, info) = solve(jnp.asarray(st.qpos), jnp.asarray(st.qvel))
+    assert int(info.status) == int(Status.CONVERGED)
+    assert max(float(r) for r in info.residuals) < QP_ABS_TOL
+    assert info.force.shape == (1, 4, 3)
+    assert np.all(np.abs(info.tau) <= wbc.tau_max + 1e-9)
+    x = np.concatenate([info.qdd, info.tau, np.ravel(info.force), info.lam])
+    np.testing.assert_allclose(np.asarray(terms.qp.A) @ x, terms.qp.b, atol=QP_ABS_TOL)
+    assert float(info.force[..., 2].sum()) > 0.5 * digit.sim_mj.body_mass.sum() * 9.81
+
+
+@pytest.mark.slow
+def test_wbc_walks_two_steps(digit, wbc, digit_gait):
+    """The walking WBC as the rollout step (time phase): 1.1 s in MJX, two touchdowns near
+    T and 2T, no fall, the torso within 3 degrees of upright-as-the-gait."""
+    import hzdjax.sim.metrics as mt
+    from hzdjax.sim.control import ControlConfig, control_params
+    from hzdjax.sim.initial import initial_state
+    from hzdjax.sim.wbc_walk import make_walk_step
+
+    prob, g = digit_gait
+    sx = ro.setup(digit, ControlConfig(phase="time"))
+    p = control_params(sx.ctl, digit, prob, g)
+    st = initial_state(digit, g)
+    f = ro.make_rollout(sx, 1.1, step=make_walk_step(wbc, sx.ctl))
+    out = f(ro.stack([p]), jnp.asarray(st.qpos)[None], jnp.asarray(st.qvel)[None],
+            ro.stack([ro.nominal(digit)]))  # fmt: skip
+    log = jax.tree.map(lambda a: np.asarray(a)[0, 0], out.log)
+    t_ev = np.asarray(out.events.t[0, 0])
+    assert int(out.steps[0, 0]) == 2
+    assert 0.8 * g.T < t_ev[1] < 1.2 * g.T and 1.7 * g.T < t_ev[2] < 2.3 * g.T
+    assert not bool(mt.fall_flags(jax.tree.map(jnp.asarray, log), log.torso_pos[0, 2]).any())
+    assert np.degrees(mt.tilt(log.torso_quat)).max() < np.degrees(np.abs(g.q[:, 4]).max()) + 3

@@ -5,7 +5,8 @@ and mirrored stance switching (:mod:`hzdjax.sim.control`), as a rollout step for
 
 At every physics step: the touchdown check and the phase tau (the SimSetup's ControlConfig:
 state or time phase), the outputs' references r, dr/dt and d2r/dt2 = B''(tau) (dtau/dt)^2
-(mirrored in right stance; the arms hold their angles), the gait's torso orientation at tau
+(mirrored in right stance; the arms hold their angles; the controller's swing-foot
+placement offset added, ``ControlConfig.placement_gain``), the gait's torso orientation at tau
 (base roll, pitch, yaw; roll and yaw mirrored in right stance). The QP is the standing one
 with the swing foot's rows and forces removed::
 
@@ -81,9 +82,11 @@ def _quat_zyx(yaw, pitch, roll):
                       cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr])  # fmt: skip
 
 
-def walk_target(ctl: C.Controller, p: C.ControlParams, stance, tau, dtau) -> WalkTarget:
-    """References of every sim actuator and the torso at phase tau (see the module notes)."""
-    r, dr, _ = C.references(ctl, p, stance, tau, dtau)
+def walk_target(ctl: C.Controller, p: C.ControlParams, stance, tau, dtau, offset=0.0,
+                d_offset=0.0) -> WalkTarget:  # fmt: skip
+    """References of every sim actuator and the torso at phase tau (see the module notes);
+    ``offset`` / ``d_offset``: output offsets as :func:`hzdjax.sim.control.references`."""
+    r, dr, _ = C.references(ctl, p, stance, tau, dtau, offset, d_offset)
     ddr = bz.bezier(p.alpha, tau, 2) * dtau**2
     right = stance == C.RIGHT
     ddr = jnp.where(right, jnp.asarray(ctl.P, ddr.dtype) @ ddr, ddr)
@@ -108,7 +111,8 @@ def make_walk_step(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = None):
         s = ob.sensed
         cs, td = C.detect_touchdown(ctl, p, cs, s)
         tau, dtau = C._phase(ctl, p, cs, s)
-        t = walk_target(ctl, p, cs.stance, tau, dtau)
+        offset, d_offset = C._placement(ctl, p, cs, s, tau, dtau)
+        t = walk_target(ctl, p, cs.stance, tau, dtau, offset, d_offset)
         lay = W._layout(w, feet=1)
         d, wi = W.controlled_step(
             w, m, d, lambda dd: W.solve_terms(w, walk_qp(w, cfg, m, dd, t), lay), xfrc
