@@ -28,6 +28,10 @@ from hzdjax.errors import ConfigError, HzdError
 
 VALIDATION = "validation.csv"
 CONTROLLERS = ("pd", "wbc")  # the HZD output PD controller, the whole-body QP (Digit)
+# swing-foot placement gain (s) by default: the walking QP holds the torso but not the speed
+# (Digit, 0.3 m at 0.6 m/s: without placement it slowed from 0.70 to 0.47 m/s over 17 steps;
+# with 0.15-0.3 s it settled at 0.54-0.56 m/s for 21 steps)
+PLACEMENT_DEFAULT = {"pd": 0.0, "wbc": 0.3}
 
 
 def output_name(name: str, controller: str) -> str:
@@ -151,11 +155,12 @@ def load_gaits(path: Path, idx) -> list:
 
 
 def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "state",
-             controller: str = "pd") -> Validation:  # fmt: skip
+             controller: str = "pd", placement_gain=None) -> Validation:  # fmt: skip
     """Roll out every converged gait of ``folder``'s library under ``perturbations`` (specs)
     for ``steps`` steps under ``controller`` (pd: the HZD output PD, wbc: the whole-body
     QP); write validation.csv and the heatmaps (atomically; ``_wbc`` before the extension
-    for the QP controller)."""
+    for the QP controller). ``placement_gain``: swing-foot placement (s), default
+    ``PLACEMENT_DEFAULT[controller]``."""
     import hzdjax
 
     d = Path(folder)
@@ -165,6 +170,10 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
         raise ConfigError(None, "--phase", f"{phase!r}: time or state")
     if controller not in CONTROLLERS:
         raise ConfigError(None, "--controller", f"{controller!r}: pd or wbc")
+    if placement_gain is None:
+        placement_gain = PLACEMENT_DEFAULT[controller]
+    if not (np.isfinite(placement_gain) and placement_gain >= 0):
+        raise ConfigError(None, "--placement-gain", f"{placement_gain!r}: a gain >= 0 (s)")
     specs = parse_perturbations(perturbations)
     if not d.is_dir():
         raise HzdError(d, "validate", "not a folder" if d.exists() else "folder not found")
@@ -175,7 +184,7 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     idx = np.flatnonzero(lib.table["status"] == "converged")
     rows = []
     if len(idx):
-        m = _simulate(lib, idx, specs, int(steps), phase, controller)
+        m = _simulate(lib, idx, specs, int(steps), phase, controller, float(placement_gain))
         for a, i in enumerate(idx):
             t = lib.table[i]
             for b, sp in enumerate(specs):
@@ -217,7 +226,7 @@ class RolloutInputs(NamedTuple):
     qvel: object
 
 
-def rollout_inputs(lib, idx, phase: str) -> RolloutInputs:
+def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0) -> RolloutInputs:
     """Everything a batched rollout of the library's gaits ``idx`` needs."""
     import jax.numpy as jnp
 
@@ -227,7 +236,7 @@ def rollout_inputs(lib, idx, phase: str) -> RolloutInputs:
 
     robot, prob = library_problem(lib)
     gaits = load_gaits(lib.path, idx)
-    sx = ro.setup(robot, ControlConfig(phase=phase))
+    sx = ro.setup(robot, ControlConfig(phase=phase, placement_gain=placement_gain))
     params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in gaits])
     starts = [initial_state(robot, g) for g in gaits]
     qpos = jnp.asarray(np.stack([s.qpos for s in starts]))
@@ -235,7 +244,8 @@ def rollout_inputs(lib, idx, phase: str) -> RolloutInputs:
     return RolloutInputs(robot, prob, gaits, sx, params, qpos, qvel)
 
 
-def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd"):
+def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
+              placement_gain: float = 0.0):  # fmt: skip
     """Metrics (numpy, (n_gaits, n_perts)) of one batched MJX call."""
     import jax
     import jax.numpy as jnp
@@ -243,7 +253,7 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd"):
     from hzdjax.sim import rollout as ro
     from hzdjax.sim.metrics import batch_metrics
 
-    robot, _, gaits, sx, params, qpos, qvel = rollout_inputs(lib, idx, phase)
+    robot, _, gaits, sx, params, qpos, qvel = rollout_inputs(lib, idx, phase, placement_gain)
     perts = ro.stack([ro.nominal(robot, **sp.kw) for sp in specs])
     duration = steps * float(max(g.T for g in gaits)) * DURATION_FACTOR
     step = None
