@@ -32,6 +32,7 @@ CONTROLLERS = ("pd", "wbc")  # the HZD output PD controller, the whole-body QP (
 # (Digit, 0.3 m at 0.6 m/s: without placement it slowed from 0.70 to 0.47 m/s over 17 steps;
 # with 0.15-0.3 s it settled at 0.54-0.56 m/s for 21 steps)
 PLACEMENT_DEFAULT = {"pd": 0.0, "wbc": 0.3}
+CPU_BATCH = 4  # gaits per call of the QP rollouts on a CPU (see _simulate)
 
 
 def output_name(name: str, controller: str) -> str:
@@ -262,7 +263,18 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
         from hzdjax.sim.wbc_walk import make_walk_step
 
         step = make_walk_step(make_wbc(robot), sx.ctl)
-    out = ro.make_rollout(sx, duration, step=step)(params, qpos, qvel, perts)
+    f = ro.make_rollout(sx, duration, step=step)
+    n = len(gaits)
+    # the QP rollouts hang inside XLA's CPU runtime for batches of 8 or more (jaxlib 0.10.2,
+    # 2 cores; hzdjax.sim.stand.make_stand_rollout): on a CPU, chunks of CPU_BATCH gaits
+    k = CPU_BATCH if (step is not None and jax.default_backend() == "cpu") else n
+    outs = []
+    for i in range(0, n, k):
+        sel = np.minimum(np.arange(i, i + k), n - 1)  # the last chunk padded: one compile
+        o = f(jax.tree.map(lambda a, sel=sel: a[sel], params), qpos[sel], qvel[sel], perts)
+        keep = min(k, n - i)
+        outs.append(jax.tree.map(lambda a, keep=keep: a[:keep], o))
+    out = jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
     t = lib.table[idx]
     m = batch_metrics(out, jnp.asarray(t["step_length"]), jnp.asarray(t["speed"]), steps)
     return jax.tree.map(np.asarray, m)
