@@ -267,7 +267,7 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
     n = len(gaits)
     # the QP rollouts hang inside XLA's CPU runtime for batches of 8 or more (jaxlib 0.10.2,
     # 2 cores; hzdjax.sim.stand.make_stand_rollout): on a CPU, chunks of CPU_BATCH gaits
-    k = CPU_BATCH if (step is not None and jax.default_backend() == "cpu") else n
+    k = min(CPU_BATCH, n) if (step is not None and jax.default_backend() == "cpu") else n
     outs = []
     for i in range(0, n, k):
         sel = np.minimum(np.arange(i, i + k), n - 1)  # the last chunk padded: one compile
