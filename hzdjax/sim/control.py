@@ -179,14 +179,22 @@ def placement_map(robot: Robot) -> np.ndarray:
     J_st = np.asarray(sites.jac[opt.site_id(robot.contacts["left"].site)])[:3]
     dof = np.array([opt.jnt_dofadr[opt.joint_id(j)] for j in robot.actuators])
     swing_only = np.abs(J_st[:, dof]).max(0) < 1e-9
-    G = np.zeros((len(dof), 2))
+    axes = 1 if robot.base == "planar" else 2
+    return _one_joint_per_axis(J_sw[:axes][:, dof], swing_only, 2)
+
+
+def _one_joint_per_axis(rate: np.ndarray, eligible: np.ndarray, n_axes: int) -> np.ndarray:
+    """(nu, n_axes) G: axis a moved through the eligible joint j with the largest
+    |rate[a, j]| (not used by an earlier axis), G[j, a] = 1 / rate[a, j]; rate (k, nu),
+    k <= n_axes rows (missing ones: zero columns)."""
+    G = np.zeros((rate.shape[1], n_axes))
     used: list[int] = []
-    for axis in (0,) if robot.base == "planar" else (0, 1):
-        gain = np.where(swing_only, np.abs(J_sw[axis, dof]), 0.0)
+    for axis, row in enumerate(rate):
+        gain = np.where(eligible, np.abs(row), 0.0)
         gain[used] = 0.0
         j = int(np.argmax(gain))
         if gain[j] > 1e-6:
-            G[j, axis] = 1.0 / J_sw[axis, dof[j]]
+            G[j, axis] = 1.0 / row[j]
             used.append(j)
     return G
 
@@ -205,16 +213,7 @@ def torso_map(robot: Robot) -> np.ndarray:
     dof = np.array([opt.jnt_dofadr[opt.joint_id(j)] for j in robot.actuators])
     dbase = -np.linalg.solve(J[:, base], J[:, dof])  # (6, nu) base coordinates per output
     stance = np.abs(J[:, dof]).max(0) > 1e-9
-    G = np.zeros((len(dof), 2))
-    used: list[int] = []
-    for axis, row in ((0, 5), (1, 4)):  # roll, pitch
-        gain = np.where(stance, np.abs(dbase[row]), 0.0)
-        gain[used] = 0.0
-        j = int(np.argmax(gain))
-        if gain[j] > 1e-6:
-            G[j, axis] = 1.0 / dbase[row, j]
-            used.append(j)
-    return G
+    return _one_joint_per_axis(dbase[[5, 4]], stance, 2)  # roll, pitch
 
 
 def _theta_nodes(prob, gait) -> np.ndarray:

@@ -117,11 +117,9 @@ def make_walk_step(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = None):
         d, wi = W.controlled_step(
             w, m, d, lambda dd: W.solve_terms(w, walk_qp(w, cfg, m, dd, t), lay), xfrc
         )
-        r = jnp.where(jnp.asarray(ctl.out_of_act >= 0), t.q_ref, 0.0)[jnp.asarray(ctl.sim_of_out)]
-        err = s.qpos[jnp.asarray(ctl.act_qadr)][jnp.asarray(ctl.sim_of_out)] - r
-        ctrl = jnp.clip(wi.tau / jnp.asarray(w.gear, wi.tau.dtype),
-                        jnp.asarray(w.ctrl_lo, wi.tau.dtype),
-                        jnp.asarray(w.ctrl_hi, wi.tau.dtype))  # fmt: skip
+        out = jnp.asarray(ctl.sim_of_out)
+        err = s.qpos[jnp.asarray(ctl.act_qadr)][out] - t.q_ref[out]
+        ctrl = d.ctrl  # what the step sent (solve_terms: tau / gear, clipped)
         info = C.ControlInfo(tau=tau, error=err, saturated=wi.saturated, touchdown=td, ctrl=ctrl)
         return d, cs, info
 
