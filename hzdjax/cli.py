@@ -139,12 +139,12 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
+    if args.scenario == "stand":
+        return _stand(args)
     import numpy as np
 
     from hzdjax.sim.schedule import parse_speeds, simulate_schedule
 
-    if args.scenario == "stand":
-        return _stand(args)
     if args.dir is None:
         raise HzdError(None, "DIR", "the schedule scenario needs a library folder "
                        "(hzdjax simulate DIR), or give --scenario stand")  # fmt: skip
