@@ -103,6 +103,13 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt-points", type=int, default=16)
     ap.add_argument("--no-profile", action="store_true")
     ap.add_argument("--repeat", action="store_true", help="time a second, warm solve")
+    ap.add_argument(
+        "--progress",
+        type=int,
+        default=0,
+        metavar="K",
+        help="run K iterations at a time and print the batch's progress",
+    )
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     hzdjax.enable_compilation_cache()
@@ -123,11 +130,30 @@ def main(argv=None) -> int:
     if zc.shape[0] < chunk:
         zc = jnp.concatenate([zc, jnp.repeat(zc[-1:], chunk - zc.shape[0], 0)])
         pc = jnp.concatenate([pc, jnp.repeat(pc[-1:], chunk - pc.shape[0], 0)])
-    solver._fn(opts).lower(zc, pc).compile()  # jit's cache is not shared with AOT: see below
+    progress = None
+    if args.progress:  # the segmented driver: same iterates, a line every K iterations
+        start, run = solver._segment_fns(opts, args.progress)
+        start.lower(zc, pc).compile()
+        run.lower(start(zc, pc), pc).compile()
+        t_seg = [time.perf_counter()]
+
+        def progress(st):
+            on = st.status == ipm.RUNNING
+            print(
+                f"  {time.perf_counter() - t_seg[0]:7.1f} s  iteration {st.it.max():4d}  "
+                f"running {on.sum():4d}  converged {(st.status == 0).sum():4d}  "
+                f"max err of running {st.err[on].max() if on.any() else 0:.1e}",
+                flush=True,
+            )
+    else:
+        solver._fn(opts).lower(zc, pc).compile()  # jit's cache is not shared with AOT: below
     t_compile = time.perf_counter() - t1
     print(f"compiled the solver for a chunk of {chunk} in {t_compile:.1f} s", flush=True)
     t2 = time.perf_counter()
-    sols = solver.solve_batch(Z0, P, chunk=chunk)  # compiles again from the persistent cache
+    if progress:
+        t_seg[0] = t2
+    # compiles again, from the persistent cache
+    sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress)
     t_first = time.perf_counter() - t2
     print(f"first solve {t_first:.1f} s", flush=True)
     if args.repeat:
@@ -155,8 +181,13 @@ def main(argv=None) -> int:
         "versions": {"jax": jax.__version__, "python": platform.python_version()},
         "date": datetime.datetime.now().isoformat(timespec="seconds"),
     }  # fmt: skip
+    out = Path(args.out or REPO / f"benchmarks/results/solve-{robot.name}-{dev.platform}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2, default=str))  # again below, with the rest
+    print(f"our solver: {res['status_counts']}, {t_solve:.1f} s, wrote {out}", flush=True)
     if not args.no_profile:
         res["profile"] = profile(prob, Z0, P, chunk)
+        print(f"profile: {res['profile']}", flush=True)
     if args.ipopt_procs:
         idx = np.linspace(0, B - 1, min(args.ipopt_points, B)).round().astype(int)
         jobs = [(args.robot, args.intervals, Z0[i], P[i], args.max_iter, args.tol,
@@ -195,8 +226,6 @@ def main(argv=None) -> int:
         print(f"{k:<{w}}  {v}")
     it = np.asarray(res["iterations"])
     print(f"{'iterations':<{w}}  min {it.min()} median {int(np.median(it))} max {it.max()}")
-    out = Path(args.out or REPO / f"benchmarks/results/solve-{robot.name}-{dev.platform}.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2, default=str))
     print(f"wrote {out}")
     return 0

@@ -70,6 +70,20 @@ def test_batch_independent(prob, batch, ipm_solutions):
     np.testing.assert_allclose(one.z, sols[1].z, rtol=0, atol=1e-12)
 
 
+def test_segmented_driver_same_iterates(batch, ipm_solutions):
+    """Run 7 iterations at a time with a progress callback: the same final iterates, and the
+    callback sees the iteration count grow by at most 7 a segment."""
+    solver, sols = ipm_solutions
+    seen = []
+    st = solver.solve_states(*batch, progress=lambda s: seen.append(int(s.it.max())), segment=7)
+    assert seen[-1] == max(s.iterations for s in sols)
+    steps = [b - a for a, b in zip([0] + seen, seen, strict=False)]
+    assert all(0 < d <= 7 for d in steps[:-1]) and 0 <= steps[-1] <= 7  # last: the stop
+    for b, ref in enumerate(solver.solutions(st)):
+        assert ref.status == sols[b].status and ref.iterations == sols[b].iterations
+        np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)
+
+
 def test_kkt_solve_matches_dense(prob, batch):
     nlp = prob.nlp
     rng = np.random.default_rng(3)

@@ -459,28 +459,66 @@ class IpmSolver:
     def n_devices(self) -> int:
         return 1 if self.devices is None else len(self.devices)
 
+    def _batched(self, one):
+        """jit(vmap(one)) over two batched arguments, split over the devices if several."""
+        batched = jax.vmap(one)
+        if self.n_devices > 1:
+            from jax.sharding import Mesh
+            from jax.sharding import PartitionSpec as Spec
+
+            mesh = Mesh(np.array(self.devices), ("batch",))
+            batched = jax.shard_map(batched, mesh=mesh, in_specs=(Spec("batch"),) * 2,
+                                    out_specs=Spec("batch"), check_vma=False)  # fmt: skip
+        return jax.jit(batched)
+
     def _fn(self, o: IpmOptions):
         f = self._fns.get(o)
         if f is None:
-            one = lambda z0, p: solve_one(self.nlp, self.P, z0, p, o)  # noqa: E731
-            batched = jax.vmap(one)
-            if self.n_devices > 1:
-                from jax.sharding import Mesh
-                from jax.sharding import PartitionSpec as Spec
-
-                mesh = Mesh(np.array(self.devices), ("batch",))
-                batched = jax.shard_map(batched, mesh=mesh, in_specs=(Spec("batch"),) * 2,
-                                        out_specs=Spec("batch"), check_vma=False)  # fmt: skip
-            f = jax.jit(batched)
+            f = self._batched(lambda z0, p: solve_one(self.nlp, self.P, z0, p, o))
             self._fns[o] = f
         return f
 
-    def solve_states(self, Z0, P, options: IpmOptions | None = None) -> IpmState:
-        return self._fn(options or self.options)(jnp.asarray(Z0), jnp.asarray(P))
+    def _segment_fns(self, o: IpmOptions, k: int):
+        key = (o, "segment", k)
+        if key not in self._fns:
+            nlp, P = self.nlp, self.P
 
-    def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None):
+            def run(st, p):  # at most k more iterations of one point
+                Ps = _scale_rows(P, st.sr)
+                c = jax.lax.while_loop(lambda c: (c[0].status == RUNNING) & (c[1] < k),
+                                       lambda c: (step(nlp, Ps, p, c[0], o), c[1] + 1),
+                                       (st, jnp.asarray(0)))  # fmt: skip
+                return jax.tree_util.tree_map(lambda a: jnp.asarray(a, a.dtype), c[0])
+
+            def start(z0, p):  # strong types in and out of run: one compiled signature
+                st = init(nlp, P, z0, p, o)
+                return jax.tree_util.tree_map(lambda a: jnp.asarray(a, a.dtype), st)
+
+            self._fns[key] = (self._batched(start), self._batched(run))
+        return self._fns[key]
+
+    def solve_states(
+        self, Z0, P, options: IpmOptions | None = None, progress=None, segment: int = 10
+    ) -> IpmState:
+        """The final states of a batch. With ``progress`` (a callable), the while_loop runs
+        ``segment`` iterations at a time and ``progress(state)`` is called after each
+        segment with the batch's state (host arrays); the iterates are the same."""
+        o = options or self.options
+        Z0, P = jnp.asarray(Z0), jnp.asarray(P)
+        if progress is None:
+            return self._fn(o)(Z0, P)
+        start, run = self._segment_fns(o, int(segment))
+        st = start(Z0, P)
+        while True:
+            st = run(st, P)
+            progress(jax.tree_util.tree_map(np.asarray, st))
+            if not bool(jnp.any(st.status == RUNNING)):
+                return st
+
+    def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None,
+                    progress=None):  # fmt: skip
         """Solve every (z0, p) pair; returns a list of :class:`Solution` (solve_time is the
-        chunk's wall time divided by its size)."""
+        chunk's wall time divided by its size). ``progress``: see :meth:`solve_states`."""
         Z0, P = np.asarray(Z0, float), np.asarray(P, float)
         B = Z0.shape[0]
         chunk = chunk or B
@@ -493,7 +531,7 @@ class IpmSolver:
                 z = np.concatenate([z, np.repeat(z[-1:], chunk - nb, 0)])
                 p = np.concatenate([p, np.repeat(p[-1:], chunk - nb, 0)])
             t0 = time.perf_counter()
-            st = jax.block_until_ready(self.solve_states(z, p, options))
+            st = jax.block_until_ready(self.solve_states(z, p, options, progress))
             dt = (time.perf_counter() - t0) / nb
             out += self.solutions(st, dt)[:nb]
         return out
