@@ -4,6 +4,7 @@ own point, batch results independent of the batch."""
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -82,6 +83,39 @@ def test_segmented_driver_same_iterates(batch, ipm_solutions):
     for b, ref in enumerate(solver.solutions(st)):
         assert ref.status == sols[b].status and ref.iterations == sols[b].iterations
         np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)
+
+
+def test_polish_step_is_least_change_feasibility(prob, batch):
+    """The feasibility polish (IpmOptions.polish): the step solves the linearised
+    constraints J dz = -(c - s) on the equality rows, leaves the multipliers alone, and is
+    the least-change such step in the (Sigma + 1) norm (orthogonal to J's null space)."""
+    from hzdjax.solver import ipm
+
+    nlp, P, _, _ = prob.nlp, *ipm.problem_data(prob.nlp)
+    o = IpmOptions()
+    z0, p = jnp.asarray(batch[0][0]), jnp.asarray(batch[1][0])
+
+    @jax.jit
+    def run(z0, p):
+        st = ipm.init(nlp, P, z0, p, o)
+        Ps = ipm._scale_rows(P, st.sr)
+        blk = ipm._scaled_blocks(nlp, st.z, st.y, st.sf, st.sr, p)
+        res = ipm._residuals(nlp, Ps, st, blk)
+        d = ipm._direction(nlp, Ps, st, blk, res, st.mu, o, jnp.asarray(True))
+        gl, gu, _, _ = ipm._gaps(Ps, st.z, st.s)
+        return d, kkt.jac_vec(nlp, blk, d.dz), res.r_p, st.zL / gl + st.zU / gu, blk
+
+    d, Jdz, r_p, Sz, blk = run(z0, p)
+    eq = np.asarray(P.eq)
+    assert bool(d.ok) and float(d.dw) == 0.0
+    assert np.all(np.asarray(d.dy) == 0.0)
+    r = np.asarray(r_p)[eq]
+    np.testing.assert_allclose(np.asarray(Jdz)[eq], -r, rtol=0, atol=1e-6 * np.abs(r).max())
+    # least change: (Sigma + 1) dz lies in the row space of J (= J^T lambda for some lambda)
+    J = np.stack([np.asarray(kkt.jac_vec(nlp, blk, jnp.asarray(e))) for e in np.eye(nlp.n)], 1)
+    g = (np.asarray(Sz) + 1.0) * np.asarray(d.dz)
+    lam = np.linalg.lstsq(J.T, g, rcond=None)[0]
+    assert np.abs(J.T @ lam - g).max() <= 1e-6 * np.abs(g).max()
 
 
 def test_kkt_solve_matches_dense(prob, batch):

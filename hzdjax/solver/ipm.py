@@ -21,7 +21,13 @@ Contract (optimistix style): an immutable :class:`IpmOptions`, ``init`` / ``step
 driver over targets and initial guesses, in chunks; a point that hits a NaN ends with
 ``non_finite`` and leaves the others untouched. Differences from IPOPT: no restoration
 phase (a run of failed line searches ends the point as infeasible or failed), no second-order
-correction, multipliers start at zero.
+correction, multipliers start at zero; and a feasibility polish (``IpmOptions.polish``): once
+the optimality error is within ``tol`` but the violation is not within
+``constr_viol_tol``, the step is the least-change correction of the constraints alone
+(Hessian dropped, primal diagonal Sigma + 1, multipliers kept), accepted on a decrease of the
+infeasibility. On flat, ill-conditioned problems (Digit's short fast gaits) full Newton steps
+slide along the optimal valley and keep re-opening the last 1e-6 of violation for a hundred
+iterations; the polish closes it in a few.
 """
 
 from __future__ import annotations
@@ -65,6 +71,7 @@ class IpmOptions:
     refine: int = 1
     filter_size: int = 64
     kappa_sigma: float = 1e10
+    polish: bool = True  # feasibility-only steps once optimal to tol (module docstring)
 
 
 class Problem(NamedTuple):
@@ -242,7 +249,10 @@ class _Direction(NamedTuple):
     ok: jnp.ndarray
 
 
-def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions) -> _Direction:
+def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
+               polish=False) -> _Direction:  # fmt: skip
+    """The Newton step; with ``polish`` (a traced bool), the least-change step onto the
+    linearised constraints instead: no Hessian, primal diagonal Sigma + 1, no dual part."""
     gl, gu, hl, hu = _gaps(P, st.z, st.s)
     ineq = ~P.eq & ~P.free
     Sz = st.zL / gl + st.zU / gu
@@ -252,10 +262,14 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions) ->
     rd_hat = (res.grad + kkt.jacT_vec(nlp, blk, st.y) - _where(P.hzl, mu / gl)
               + _where(P.hzu, mu / gu))  # fmt: skip
     rs_hat = _where(ineq, -st.y - _where(P.hsl, mu / hl) + _where(P.hsu, mu / hu))
+    rd_hat = jnp.where(polish, 0.0, rd_hat)
+    rs_hat = jnp.where(polish, 0.0, rs_hat)
     ry = jnp.where(P.free, st.y, -res.r_p - rs_hat * Dinv)
     rhs = jnp.concatenate([-rd_hat, ry])
     rhs_n = jnp.concatenate([jnp.zeros_like(rd_hat), ry])
     n = nlp.n
+    blk = blk._replace(H=jnp.where(polish, 0.0, blk.H), Hb=jnp.where(polish, 0.0, blk.Hb))
+    Sz = Sz + jnp.where(polish, 1.0, 0.0)
 
     def attempt(dw):
         zd = Sz + dw
@@ -284,7 +298,7 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions) ->
 
     u0 = jnp.zeros(n + nlp.m, rhs.dtype)
     u, ok, _, dw = jax.lax.while_loop(cond, body, (u0, jnp.asarray(False), 0, jnp.asarray(0.0)))
-    dz, dy = u[:n], u[n:]
+    dz, dy = u[:n], jnp.where(polish, 0.0, u[n:])
     ds = _where(ineq, kkt.jac_vec(nlp, blk, dz) + res.r_p)
     return _Direction(dz, ds, dy, dw, ok & (dw <= o.delta_w_max))
 
@@ -314,8 +328,10 @@ def step(nlp, P, p, st: IpmState, o: IpmOptions) -> IpmState:
     reset = mu < st.mu
     filt = jnp.where(reset, jnp.inf, st.filt)
     n_filt = jnp.where(reset, 0, st.n_filt)
-    d = _direction(nlp, P, st, blk, res, mu, o)
-    new = _line_search(nlp, P, p, st._replace(mu=mu, filt=filt, n_filt=n_filt), d, res, o)
+    polish = o.polish & (err0 <= o.tol) & ~converged
+    d = _direction(nlp, P, st, blk, res, mu, o, polish)
+    new = _line_search(nlp, P, p, st._replace(mu=mu, filt=filt, n_filt=n_filt), d, res, o,
+                       polish)  # fmt: skip
     status = jnp.where(
         converged, int(Status.CONVERGED),
         jnp.where(~finite, int(Status.NON_FINITE),
@@ -338,7 +354,10 @@ def _unscaled_violation(P: Problem, st: IpmState):
     return jnp.max(_where(P.free, 0.0, v))
 
 
-def _line_search(nlp, P, p, st: IpmState, d: _Direction, res, o: IpmOptions) -> IpmState:
+def _line_search(nlp, P, p, st: IpmState, d: _Direction, res, o: IpmOptions,
+                 polish=False) -> IpmState:  # fmt: skip
+    """Filter line search; a polish step (see _direction) is accepted on a decrease of the
+    infeasibility alone, leaves the filter and the bound multipliers as they are."""
     mu = st.mu
     tau = jnp.maximum(o.tau_min, 1.0 - mu)
     gl, gu, hl, hu = _gaps(P, st.z, st.s)
@@ -377,6 +396,7 @@ def _line_search(nlp, P, p, st: IpmState, d: _Direction, res, o: IpmOptions) -> 
         in_filter = jnp.all((th < st.filt[:, 0]) | (ph < st.filt[:, 1]))
         ftype = switching & armijo
         ok = ok_num & (th <= st.theta_max) & in_filter & jnp.where(switching, armijo, sufficient)
+        ok = jnp.where(polish, ok_num & (th <= (1 - g_th) * theta), ok)
         return ok, ftype, (z, s, f, c)
 
     def cond(c):
@@ -393,13 +413,14 @@ def _line_search(nlp, P, p, st: IpmState, d: _Direction, res, o: IpmOptions) -> 
     no = jnp.asarray(False)
     ok, ftype, _, a, (z, s, f, c) = jax.lax.while_loop(cond, body, (no, no, 0, a_p, pt0))
     # augment the filter after h-type steps
-    add = ok & ~ftype
+    add = ok & ~ftype & ~polish
     entry = jnp.stack([(1 - g_th) * theta, phi - g_ph * theta])
     filt = jnp.where(add, st.filt.at[st.n_filt % st.filt.shape[0]].set(entry), st.filt)
     n_filt = st.n_filt + add.astype(st.n_filt.dtype)
     # a failed line search takes the shortest trial step and forgets the filter
     filt = jnp.where(ok, filt, jnp.inf)
     n_filt = jnp.where(ok, n_filt, 0)
+    a_d = jnp.where(polish, 0.0, a_d)
     zL = st.zL + a_d * dzL
     zU = st.zU + a_d * dzU
     vL = st.vL + a_d * dvL
