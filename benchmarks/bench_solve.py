@@ -153,7 +153,7 @@ def main(argv=None) -> int:
     if progress:
         t_seg[0] = t2
     # compiles again, from the persistent cache
-    sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress)
+    sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress, segment=args.progress)
     t_first = time.perf_counter() - t2
     print(f"first solve {t_first:.1f} s", flush=True)
     if args.repeat:

@@ -537,9 +537,10 @@ class IpmSolver:
                 return st
 
     def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None,
-                    progress=None):  # fmt: skip
+                    progress=None, segment: int = 10):  # fmt: skip
         """Solve every (z0, p) pair; returns a list of :class:`Solution` (solve_time is the
-        chunk's wall time divided by its size). ``progress``: see :meth:`solve_states`."""
+        chunk's wall time divided by its size). ``progress``, ``segment``: see
+        :meth:`solve_states`."""
         Z0, P = np.asarray(Z0, float), np.asarray(P, float)
         B = Z0.shape[0]
         chunk = chunk or B
@@ -552,7 +553,7 @@ class IpmSolver:
                 z = np.concatenate([z, np.repeat(z[-1:], chunk - nb, 0)])
                 p = np.concatenate([p, np.repeat(p[-1:], chunk - nb, 0)])
             t0 = time.perf_counter()
-            st = jax.block_until_ready(self.solve_states(z, p, options, progress))
+            st = jax.block_until_ready(self.solve_states(z, p, options, progress, segment))
             dt = (time.perf_counter() - t0) / nb
             out += self.solutions(st, dt)[:nb]
         return out
