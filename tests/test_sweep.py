@@ -125,6 +125,7 @@ BAD = {
     "intervals_below_2": (_cfg(collocation__intervals=1), "collocation.intervals"),
     "unknown_scheme": (_cfg(collocation__scheme="euler"), "collocation.scheme"),
     "unknown_backend": (_cfg(solver__backend="cuda"), "solver.backend"),
+    "polish_not_bool": (_cfg(solver__polish="maybe"), "solver.polish"),
     "unknown_warm_start": (_cfg(warm_start="magic"), "warm_start.mode"),
     "bad_seed": (_cfg(warm_start={"mode": "continuation", "seed": [5, 0]}), "warm_start.seed"),
     "step_width_planar": (_cfg(grid__step_width={"values": [0.1, 0.2]}), "grid.step_width"),

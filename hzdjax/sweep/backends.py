@@ -29,6 +29,7 @@ class SolveOptions:
     source: str | None = None  # the config file, for error messages
     batch: int | None = None  # jax: pad every chunk to this size (one compiled program)
     devices: object = None  # jax: None (one device), "all", N: the chunk split over devices
+    polish: bool = True  # jax: IpmOptions.polish
 
 
 def check_backend(backend: str, source=None) -> None:
@@ -89,11 +90,11 @@ def _jax_solver(problem, p_example, o: SolveOptions):
 
     return _cached(
         problem,
-        ("jax", o.tol, o.max_iter, o.devices),
+        ("jax", o.tol, o.max_iter, o.devices, o.polish),
         lambda: IpmSolver(
             problem.nlp,
             jnp.asarray(p_example),
-            IpmOptions(tol=o.tol, max_iter=o.max_iter),
+            IpmOptions(tol=o.tol, max_iter=o.max_iter, polish=o.polish),
             devices=o.devices,
         ),
     )

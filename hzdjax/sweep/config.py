@@ -22,6 +22,7 @@ from pydantic import (
     ConfigDict,
     Field,
     PrivateAttr,
+    StrictBool,
     StrictFloat,
     StrictInt,
     ValidationError,
@@ -116,6 +117,7 @@ class Solver(_Model):
     backend: Literal["jax", "ipopt"] = "jax"
     tol: StrictFloat = Field(1e-8, gt=0)
     max_iter: StrictInt = Field(500, ge=1)
+    polish: StrictBool = True  # jax: feasibility-only steps once optimal to tol (solver/ipm.py)
 
 
 class WarmStart(_Model):
