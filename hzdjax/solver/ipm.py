@@ -441,6 +441,12 @@ def _line_search(nlp, P, p, st: IpmState, d: _Direction, res, o: IpmOptions,
 
 
 # ---- driver -------------------------------------------------------------------------
+def _strong(st: IpmState) -> IpmState:
+    """The state without weak types (init's Python scalars, step's where): a segment's output
+    then has its input's signature, and the segment function compiles once."""
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, a.dtype), st)
+
+
 def solve_one(nlp: StageNLP, P: Problem, z0, p, o: IpmOptions) -> IpmState:
     st = init(nlp, P, z0, p, o)
     Ps = _scale_rows(P, st.sr)
@@ -509,12 +515,9 @@ class IpmSolver:
                 c = jax.lax.while_loop(lambda c: (c[0].status == RUNNING) & (c[1] < k),
                                        lambda c: (step(nlp, Ps, p, c[0], o), c[1] + 1),
                                        (st, jnp.asarray(0)))  # fmt: skip
-                return jax.tree_util.tree_map(lambda a: jnp.asarray(a, a.dtype), c[0])
+                return _strong(c[0])
 
-            def start(z0, p):  # strong types in and out of run: one compiled signature
-                st = init(nlp, P, z0, p, o)
-                return jax.tree_util.tree_map(lambda a: jnp.asarray(a, a.dtype), st)
-
+            start = lambda z0, p: _strong(init(nlp, P, z0, p, o))  # noqa: E731
             self._fns[key] = (self._batched(start), self._batched(run))
         return self._fns[key]
 
@@ -532,8 +535,9 @@ class IpmSolver:
         st = start(Z0, P)
         while True:
             st = run(st, P)
-            progress(jax.tree_util.tree_map(np.asarray, st))
-            if not bool(jnp.any(st.status == RUNNING)):
+            host = jax.tree_util.tree_map(np.asarray, st)
+            progress(host)
+            if not (host.status == RUNNING).any():
                 return st
 
     def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None,
