@@ -61,13 +61,16 @@ def run_mjx(lib_dir, phase, take_all, max_gaits, steps, duration_factor):
                                                                max_gaits)  # fmt: skip
     duration = steps * float(max(g.T for g in gaits)) * duration_factor
     perts = ro.stack([ro.nominal(robot)])
+    print(f"MJX: {len(idx)} gaits, {duration:.1f} s each (timestep {sx.timestep} s)", flush=True)
     f = ro.make_rollout(sx, duration)
     t0 = time.perf_counter()
-    out = jax.block_until_ready(f(params, qpos, qvel, perts))
-    t_first = time.perf_counter() - t0
+    compiled = f.lower(params, qpos, qvel, perts).compile()  # AOT: compile timed apart
+    t_compile = time.perf_counter() - t0
+    print(f"MJX: compiled in {t_compile:.1f} s", flush=True)
     t0 = time.perf_counter()
-    out = jax.block_until_ready(f(params, qpos, qvel, perts))
+    out = jax.block_until_ready(compiled(params, qpos, qvel, perts))
     t_run = time.perf_counter() - t0
+    print(f"MJX: rolled out in {t_run:.1f} s", flush=True)
     m = batch_metrics(out, jnp.asarray(rows["step_length"]), jnp.asarray(rows["speed"]), steps)
     m = jax.tree.map(lambda a: np.asarray(a)[:, 0], m)
     n_phys = int(out.log.t.shape[2]) * max(1, round(0.01 / sx.timestep))
@@ -79,8 +82,8 @@ def run_mjx(lib_dir, phase, take_all, max_gaits, steps, duration_factor):
         pass
     return {
         "gaits": len(idx), "physics_steps_per_gait": n_phys, "duration_s": duration,
-        "timestep_s": sx.timestep, "wall_first_s": t_first, "wall_s": t_run,
-        "compile_s": t_first - t_run, "steps_per_s": len(idx) * n_phys / t_run,
+        "timestep_s": sx.timestep, "wall_first_s": t_compile + t_run, "wall_s": t_run,
+        "compile_s": t_compile, "steps_per_s": len(idx) * n_phys / t_run,
         "peak_device_bytes": mem, "metrics": m, "rows": rows, "idx": idx,
     }  # fmt: skip
 
@@ -179,16 +182,24 @@ def main(argv=None) -> int:
     mj = run_mjx(args.library, args.phase, args.all, args.max_gaits, args.steps,
                  DURATION_FACTOR)  # fmt: skip
     m, rows, idx = mj.pop("metrics"), mj.pop("rows"), mj.pop("idx")
-    c = None
-    if not args.no_c:
-        c = run_c(args.library, args.phase, args.all, args.max_gaits, args.procs,
-                  mj["physics_steps_per_gait"])  # fmt: skip
+    out = Path(args.out) if args.out else REPO / "benchmarks" / "results" / "rollout.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     n = len(idx)
     passed = int(np.sum(m.passed))
     fails = [{"gait": f"g{int(i):05d}", "step_length": float(rows["step_length"][a]),
               "speed": float(rows["speed"][a]), "status": str(rows["status"][a]),
               "reason": failure_reason(m, a, args.steps)}
              for a, i in enumerate(idx) if not m.passed[a]]  # fmt: skip
+    print(f"MJX: passed {passed}/{n}", flush=True)
+    c = None
+    if not args.no_c:
+        partial = {"library": str(args.library), "steps": args.steps, "mjx": mj, "c": None,
+                   "passed": passed, "rolled_out": n, "failures": fails,
+                   "note": "MJX stage only: the MuJoCo C pool had not finished"}  # fmt: skip
+        out.write_text(json.dumps(partial, indent=1, default=float))
+        print(f"MuJoCo C: {args.procs} processes ...", flush=True)
+        c = run_c(args.library, args.phase, args.all, args.max_gaits, args.procs,
+                  mj["physics_steps_per_gait"])  # fmt: skip
     dev = jax.devices()[0]
     import mujoco
 
@@ -217,8 +228,6 @@ def main(argv=None) -> int:
     for f in fails[:20]:
         print(f"  {f['gait']} L={f['step_length']:.3f} v={f['speed']:.3f} ({f['status']}): "
               f"{f['reason']}")  # fmt: skip
-    out = Path(args.out) if args.out else REPO / "benchmarks" / "results" / "rollout.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1, default=float))
     print(f"wrote {out}")
     return 0

@@ -153,3 +153,44 @@ def test_grid_5x5_matches_ipopt(prob):
         if o.status == r.status == Status.CONVERGED:
             assert o.max_violation <= FEAS_TOL
             assert abs(o.objective - r.objective) <= OBJ_RTOL * abs(r.objective)
+
+
+# IPOPT started at a solution of ours: barrier and bound push small (a warm start), so that
+# it polishes the point it is given rather than walking off it
+IPOPT_WARM = (("mu_init", 1e-9), ("bound_push", 1e-10), ("bound_frac", 1e-10))
+
+
+@pytest.mark.slow
+def test_digit_grid_3x3_matches_ipopt(digit):
+    """The 3 x 3 Digit grid (step 0.15-0.45 m x speed 0.3-1.0 m/s, the corners and middles
+    of the GPU benchmark's 11 x 11 grid), default NLP, from the generic guess, in one batch,
+    against IPOPT from the same guesses: status agrees on >= 98 % of the points, violation
+    <= 1e-6. Digit's NLP is not convex and the two solvers' paths from the generic guess can
+    end in different local optima (on the H100 run ours were 20-80 % lower on the 6 points
+    the IPOPT pool finished), so the objective is checked where the reference says it is
+    optimal: IPOPT started at each of our solutions converges there again, its objective
+    within 1e-6 of ours (over an hour on a 2-core CPU: IPOPT takes ~4-5 min a Digit gait)."""
+    from hzdjax.collocation import generic_guess_batch
+    from hzdjax.solver.ipopt import IpoptOptions, IpoptSolver
+
+    prob = GaitProblem(digit, GaitConfig(n_intervals=10))
+    pts = [(a, b) for a in np.linspace(0.15, 0.45, 3) for b in np.linspace(0.3, 1.0, 3)]
+    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
+    Z0 = generic_guess_batch(prob, P)
+    ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=500)).solve_batch(Z0, P)
+    ref_solver = IpoptSolver(prob.nlp, P[0])
+    ref = [ref_solver.solve(z, p) for z, p in zip(Z0, P, strict=True)]
+    warm = IpoptOptions(extra=IPOPT_WARM)
+    back = [ref_solver.solve(o.z, p, warm) for o, p in zip(ours, P, strict=True)]
+    for (a, b), o, r, w in zip(pts, ours, ref, back, strict=True):  # the record, with -s
+        print(f"{a:.3f} m {b:.3f} m/s: ours {o.status.word} {o.iterations} it "
+              f"J {o.objective:.9g} viol {o.max_violation:.1e} | IPOPT {r.status.word} "
+              f"{r.iterations} it J {r.objective:.9g} viol {r.max_violation:.1e} | IPOPT "
+              f"from ours {w.status.word} {w.iterations} it J {w.objective:.9g}")  # fmt: skip
+    agree = np.mean([o.status == r.status for o, r in zip(ours, ref, strict=True)])
+    assert agree >= 0.98, [(o.status.word, r.status.word) for o, r in zip(ours, ref, strict=True)]
+    for o, r, w in zip(ours, ref, back, strict=True):
+        if o.status == r.status == Status.CONVERGED:
+            assert o.max_violation <= 1e-6 and r.max_violation <= 1e-6
+            assert w.status == Status.CONVERGED, w.message
+            assert abs(w.objective - o.objective) <= OBJ_RTOL * abs(o.objective)

@@ -21,9 +21,9 @@ from typing import NamedTuple
 import numpy as np
 
 from hzdjax.errors import ConfigError, HzdError
+from hzdjax.sim.validate import DURATION_FACTOR  # rollout length per step, in units of T
 
 SCHEDULE = "schedule.csv"
-DURATION_FACTOR = 1.5  # rollout length per step, in units of the step's T
 
 
 class ScheduleResult(NamedTuple):
