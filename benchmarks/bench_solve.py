@@ -64,7 +64,7 @@ def profile(prob, Z0, P, chunk):
     blocks = jax.jit(jax.vmap(lambda z, y, p: nlp.stage_blocks(z, y, 1.0, p, hessian=True)))
     blk = blocks(Z, Y, Pp)
     one_n, one_m = jnp.ones(nlp.n), jnp.full(nlp.m, 1e-2)
-    fac = jax.jit(jax.vmap(lambda b: kkt.factor(nlp, kkt.assemble(nlp, b, one_n, one_m))))
+    fac = jax.jit(jax.vmap(lambda b: kkt.factor(nlp, b, one_n, one_m)))
     F = fac(blk)
     sol = jax.jit(jax.vmap(lambda f: kkt.solve(nlp, f, jnp.ones(nlp.n + nlp.m))))
     ev = jax.jit(jax.vmap(nlp.evaluate))

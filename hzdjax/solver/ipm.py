@@ -273,7 +273,7 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
 
     def attempt(dw):
         zd = Sz + dw
-        fac = kkt.factor(nlp, kkt.assemble(nlp, blk, zd, D))
+        fac = kkt.factor(nlp, blk, zd, D)
         u = kkt.solve(nlp, fac, rhs)
         for _ in range(o.refine):
             u = u + kkt.solve(nlp, fac, rhs - kkt.matvec(nlp, blk, zd, D, u))

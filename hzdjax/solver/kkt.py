@@ -14,7 +14,9 @@ Notation:
   G = [g, y_b] (size nG = ng + ncb). B_k couples to B_{k+1} only through the link columns
   x_{k+1}[:nlink] (C_k, (nb, nlink)) and to G through theta, the final link and the boundary
   (E_k, (nb, nG)): block tridiagonal plus an arrowhead. Elimination runs k = 0 .. K-1
-  (Schur complements S_k = A_kk - fill, LU with partial pivoting per block), then G.
+  (Schur complements S_k = A_kk - fill, LU with partial pivoting per block), then G. Each
+  stage's blocks are assembled inside the elimination from its derivative blocks, so the
+  assembled KKT matrix is never stored: only its factor.
 """
 
 from __future__ import annotations
@@ -27,15 +29,6 @@ import jax.scipy.linalg as jsl
 import numpy as np
 
 from hzdjax.collocation.nlp import StageBlocks, StageNLP
-
-
-class Blocks(NamedTuple):
-    """The assembled KKT in stage blocks (see module notation)."""
-
-    A: jnp.ndarray  # (K, nb, nb) diagonal blocks
-    C: jnp.ndarray  # (K, nb, nlink) coupling to the next stage's link columns (last: 0)
-    E: jnp.ndarray  # (K, nb, nG) coupling to the final block
-    G: jnp.ndarray  # (nG, nG)
 
 
 class Factor(NamedTuple):
@@ -88,39 +81,13 @@ def gradient(nlp: StageNLP, blk: StageBlocks) -> jnp.ndarray:
     return scatter(nlp, blk.gf, blk.gF)
 
 
-# ---- assembly -----------------------------------------------------------------------
-def assemble(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Blocks:
-    """KKT blocks from the derivative blocks; dz_diag (n,) = Sigma + dw is added to the
-    primal diagonal, -dy_diag (m,) (= -D) to the dual diagonal."""
-    K, nx, nl, nt, ng, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng, nlp.ncs
-    nb = nx + ncs
-    H, Jc, Hb, Jb = blk.H, blk.Jc, blk.Hb, blk.Jb
-    ix, il, it = slice(0, nx), slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
-    link = jnp.asarray(nlp.link_g, int)
-    th = jnp.arange(nt)
-    dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
-    dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
-    # diagonal blocks
-    A = jnp.zeros((K, nb, nb), H.dtype)
-    A = A.at[:, :nx, :nx].set(H[:, ix, ix])
-    A = A.at[1:, :nl, :nl].add(H[:-1, il, il])
-    A = A.at[0, :nx, :nx].add(Hb[:nx, :nx])
-    A = A.at[:, nx:, :nx].set(Jc[:, :, ix])
-    A = A.at[:, :nx, nx:].set(jnp.swapaxes(Jc[:, :, ix], 1, 2))
-    d = jnp.concatenate([dxd, -dyd], 1)
-    A = A + jax.vmap(jnp.diag)(d)
-    # coupling to the next stage's link columns
-    C = jnp.concatenate([H[:, ix, il], Jc[:, :, il]], 1).at[K - 1].set(0.0)
-    # coupling to the final block [g, y_b]
-    E = jnp.zeros((K, nb, ng + nlp.ncb), H.dtype)
-    E = E.at[:, :nx, th].set(H[:, ix, it])
-    E = E.at[1:, :nl, th].add(H[:-1, il, it])
-    E = E.at[:, nx:, th].set(Jc[:, :, it])
-    last = E[K - 1].at[:nx, link].add(H[K - 1, ix, il]).at[nx:, link].add(Jc[K - 1, :, il])
-    E = E.at[K - 1].set(last)
-    E = E.at[0, :nx, :ng].add(Hb[:nx, nx:])
-    E = E.at[0, :nx, ng:].add(Jb[:, :nx].T)
-    # final block
+# ---- assembly and factorisation ------------------------------------------------------
+def _final_block(nlp: StageNLP, blk: StageBlocks, dgd, dbd) -> jnp.ndarray:
+    """The final block G = [g, y_b] before any elimination."""
+    K, nx, nl, nt, ng = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng
+    H, Hb, Jb = blk.H, blk.Hb, blk.Jb
+    il, it = slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
+    link, th = jnp.asarray(nlp.link_g, int), jnp.arange(nt)
     G = jnp.zeros((ng + nlp.ncb, ng + nlp.ncb), H.dtype)
     G = G.at[th[:, None], th[None, :]].add(H[:, it, it].sum(0))
     G = G.at[link[:, None], link[None, :]].add(H[K - 1, il, il])
@@ -129,31 +96,62 @@ def assemble(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Blocks:
     G = G.at[:ng, :ng].add(Hb[nx:, nx:])
     G = G.at[ng:, :ng].set(Jb[:, nx:])
     G = G.at[:ng, ng:].set(Jb[:, nx:].T)
-    G = G + jnp.diag(jnp.concatenate([dgd, -dbd]))
-    return Blocks(A, C, E, G)
+    return G + jnp.diag(jnp.concatenate([dgd, -dbd]))
 
 
-# ---- factorisation and solve ----------------------------------------------------------
-def factor(nlp: StageNLP, kb: Blocks) -> Factor:
-    nl = nlp.nlink
+def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, prev_ll, prev_lt, k):
+    """Stage k's KKT blocks (A_k, C_k, E_k) from its derivative blocks (Hk, Jk), its
+    diagonals, and the previous stage's link blocks of H (zero for k = 0)."""
+    K, nx, nl, nt, ng = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng
+    ncs, nG = nlp.ncs, nlp.ng + nlp.ncb
+    ix, il, it = slice(0, nx), slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
+    first, last = (k == 0).astype(Hk.dtype), (k == K - 1).astype(Hk.dtype)
+    link, th = jnp.asarray(nlp.link_g, int), jnp.arange(nt)
+    Hxx = Hk[ix, ix] + jnp.diag(dxd) + first * blk.Hb[:nx, :nx]
+    Hxx = Hxx.at[:nl, :nl].add(prev_ll)
+    Jx = Jk[:, ix]
+    A = jnp.block([[Hxx, Jx.T], [Jx, -jnp.diag(dyd)]])
+    C = (1.0 - last) * jnp.concatenate([Hk[ix, il], Jk[:, il]], 0)
+    Et = jnp.concatenate([Hk[ix, it].at[:nl].add(prev_lt), Jk[:, it]], 0)  # theta columns
+    E = jnp.zeros((nx + ncs, nG), Hk.dtype).at[:, th].set(Et)
+    E = E.at[:, link].add(last * jnp.concatenate([Hk[ix, il], Jk[:, il]], 0))
+    E = E.at[:nx, :ng].add(first * blk.Hb[:nx, nx:])
+    E = E.at[:nx, ng:].add(first * blk.Jb[:, :nx].T)
+    return A, C, E
+
+
+def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Factor:
+    """Assemble and factorise the KKT system stage by stage (each stage's blocks are built
+    inside the elimination, so the assembled matrix never exists whole: only the factor).
+    dz_diag (n,) = Sigma + dw is added to the primal diagonal, -dy_diag (m,) (= -D) to the
+    dual diagonal."""
+    K, nx, nl, nt, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ncs
+    il, it = slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
+    dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
+    dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
+    G0 = _final_block(nlp, blk, dgd, dbd)
+    nG = G0.shape[0]
 
     def body(carry, inp):
-        fill_A, fill_E, G = carry
-        A, C, E = inp
+        fill_A, fill_E, G, prev_ll, prev_lt = carry
+        Hk, Jk, dx, dy, k = inp
+        A, C, E = _stage_kkt(nlp, blk, Hk, Jk, dx, dy, prev_ll, prev_lt, k)
         S = A.at[:nl, :nl].add(fill_A)
         E = E.at[:nl].add(fill_E)
         lu, piv = jsl.lu_factor(S)
         X = jsl.lu_solve((lu, piv), jnp.concatenate([C, E], 1))
         XC, XE = X[:, :nl], X[:, nl:]
         # the next pivot's link block and coupling; the final block
-        carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE)
-        return carry, (lu, piv, E)
+        carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE, Hk[il, il], Hk[il, it])
+        return carry, (lu, piv, C, E)
 
-    nG = kb.G.shape[0]
-    init = (jnp.zeros((nl, nl), kb.A.dtype), jnp.zeros((nl, nG), kb.A.dtype), kb.G)
-    (_, _, G), (lu, piv, E) = jax.lax.scan(body, init, (kb.A, kb.C, kb.E))
+    dt = G0.dtype
+    init = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt), G0, jnp.zeros((nl, nl), dt),
+            jnp.zeros((nl, nt), dt))  # fmt: skip
+    xs = (blk.H, blk.Jc, dxd, dyd, jnp.arange(K))
+    (_, _, G, _, _), (lu, piv, C, E) = jax.lax.scan(body, init, xs)
     G_lu, G_piv = jsl.lu_factor(G)
-    return Factor(lu, piv, kb.C, E, G_lu, G_piv)
+    return Factor(lu, piv, C, E, G_lu, G_piv)
 
 
 def solve(nlp: StageNLP, fac: Factor, r: jnp.ndarray) -> jnp.ndarray:
