@@ -3,15 +3,18 @@ optionally against IPOPT on the same NLPs in a pool of CPU processes.
 
     python benchmarks/bench_solve.py [--robot digit] [--steps 0.15 0.45 11]
         [--speeds 0.3 1.0 11] [--intervals 10] [--chunk 121] [--max-iter 500]
-        [--ipopt-procs 16] [--ipopt-points 16] [--ipopt-deadline S] [--progress K]
-        [--out benchmarks/results/solve-<robot>.json]
+        [--hessian-chunk 16] [--ipopt-procs 16] [--ipopt-points 16] [--ipopt-deadline S]
+        [--ipopt-from-ours] [--progress K] [--out benchmarks/results/solve-<robot>.json]
 
 Prints a table and writes JSON: wall time with and without compilation, gaits per second,
 status counts, iterations, peak device memory per gait (jax memory_stats, where the backend
 reports it), the per-iteration profile (derivative blocks vs KKT factorisation vs line-search
 evaluations, timed as separate batched kernels at a start point), and, with --ipopt-procs,
 IPOPT's time per gait on the same NLPs (one process per core; --ipopt-points of them) and
-its objective, so that the agreement can be checked where both converged. The IPOPT
+its objective, so that the agreement can be checked where both converged; with
+--ipopt-from-ours each process also starts IPOPT at our solution of its point (a warm start)
+and reports where that converges: on a non-convex NLP the two solvers' paths from the same
+guess can end in different local optima, and this says whether IPOPT finds ours optimal. The IPOPT
 callbacks are compiled once, by a CPU process started before the IPM stage, into the
 persistent cache that the pool's workers then read; the JSON is written after the IPM stage
 and again as each IPOPT point finishes, so a run cut short keeps what it measured.
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import datetime
 import json
 import multiprocessing as mp
@@ -82,6 +86,10 @@ def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int) -> dict:
     rel = {str(i): abs(sols[i].objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
            for i, r in got.items()
            if r["status"] == "converged" and sols[i].status.word == "converged"}  # fmt: skip
+    warm = {str(i): abs(sols[i].objective - r["from_ours"]["objective"])
+            / max(abs(sols[i].objective), 1e-12)
+            for i, r in got.items()
+            if "from_ours" in r and r["from_ours"]["status"] == "converged"}  # fmt: skip
     per_gait = float(np.mean([r["solve_time_s"] for r in got.values()]))
     return {
         "procs": args.ipopt_procs, "points": sorted(got), "points_asked": n_jobs,
@@ -92,6 +100,10 @@ def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int) -> dict:
                                        for i, r in got.items()])),
         "objective_rel_diff": rel,
         "objective_rel_diff_max": max(rel.values()) if rel else None,
+        "from_ours_converged": sum(r.get("from_ours", {}).get("status") == "converged"
+                                   for r in got.values()),
+        "from_ours_objective_rel_diff": warm,
+        "from_ours_objective_rel_diff_max": max(warm.values()) if warm else None,
     }  # fmt: skip
 
 
@@ -128,16 +140,26 @@ def _ipopt_warm(job):
     s.warmup(z0, p)
 
 
+# IPOPT started at our solution (barrier and bound push small: a warm start), to see whether
+# the reference finds our point optimal (as tests/test_ipm.py's Digit grid test)
+IPOPT_WARM = (("mu_init", 1e-9), ("bound_push", 1e-10), ("bound_frac", 1e-10))
+
+
 def _ipopt_worker(item):
-    point, job = item
+    point, job, z_ours = item
     s, z0, p = _ipopt_solver(job)
     t0 = time.perf_counter()
     s.warmup(z0, p)
     t_c = time.perf_counter() - t0
     sol = s.solve(z0, p)
-    return point, {"status": sol.status.word, "iterations": sol.iterations,
-                   "objective": sol.objective, "max_violation": sol.max_violation,
-                   "solve_time_s": sol.solve_time, "compile_s": t_c}  # fmt: skip
+    r = {"status": sol.status.word, "iterations": sol.iterations, "objective": sol.objective,
+         "max_violation": sol.max_violation, "solve_time_s": sol.solve_time,
+         "compile_s": t_c}  # fmt: skip
+    if z_ours is not None:
+        w = s.solve(z_ours, p, dataclasses.replace(s.options, extra=IPOPT_WARM))
+        r["from_ours"] = {"status": w.status.word, "iterations": w.iterations,
+                          "objective": w.objective, "max_violation": w.max_violation}  # fmt: skip
+    return point, r
 
 
 def main(argv=None) -> int:
@@ -146,12 +168,19 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
     ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
     ap.add_argument("--intervals", type=int, default=10)
+    ap.add_argument("--hessian-chunk", type=int, default=GaitConfig.hessian_chunk,
+                    help="tangents per group of the node Hessians (0: all at once)")  # fmt: skip
     ap.add_argument("--chunk", type=int, default=None)
     ap.add_argument("--max-iter", type=int, default=500)
     ap.add_argument("--tol", type=float, default=1e-8, help="optimality tolerance")
     ap.add_argument("--constr-viol-tol", type=float, default=1e-8)
     ap.add_argument("--ipopt-procs", type=int, default=0)
     ap.add_argument("--ipopt-points", type=int, default=16)
+    ap.add_argument(
+        "--ipopt-from-ours",
+        action="store_true",
+        help="also start IPOPT at each of our solutions (is it optimal there too?)",
+    )
     ap.add_argument(
         "--ipopt-deadline",
         type=float,
@@ -172,7 +201,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     hzdjax.enable_compilation_cache()
     robot = hzdjax.load_robot(args.robot)
-    prob = GaitProblem(robot, GaitConfig(n_intervals=args.intervals))
+    prob = GaitProblem(robot, GaitConfig(n_intervals=args.intervals,
+                                         hessian_chunk=args.hessian_chunk))  # fmt: skip
     pts, P = grid(args, prob)
     B = len(pts)
     chunk = args.chunk or B
@@ -272,7 +302,9 @@ def main(argv=None) -> int:
         t3 = time.perf_counter()
         got = {}  # point -> result, written out as each one finishes
         with _cpu_env(), mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
-            it = pool.imap_unordered(_ipopt_worker, list(zip(idx.tolist(), jobs, strict=True)))
+            items = [(int(i), j, sols[i].z if args.ipopt_from_ours else None)
+                     for i, j in zip(idx, jobs, strict=True)]  # fmt: skip
+            it = pool.imap_unordered(_ipopt_worker, items)
             for _ in jobs:
                 left = args.ipopt_deadline - (time.perf_counter() - t3)
                 try:

@@ -57,7 +57,8 @@ import hzdjax.sim.wbc as W  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 PUSH_START, PUSH_DURATION = 0.5, 0.2  # s
-DIRECTIONS = {"sagittal +x": (1.0, 0.0), "sagittal -x": (-1.0, 0.0), "lateral +y": (0.0, 1.0)}
+DIRECTIONS = {"sagittal +x": (1.0, 0.0), "sagittal -x": (-1.0, 0.0), "lateral +y": (0.0, 1.0),
+              "lateral -y": (0.0, -1.0)}  # fmt: skip
 TIMING_STEPS = 100
 
 
@@ -86,10 +87,11 @@ def stand(wbc, st, duration: float) -> dict:
     return res
 
 
-def push_search(wbc, st, per_dir: int, rounds: int, push_max: float, horizon: float) -> dict:
+def push_search(wbc, st, per_dir: int, rounds: int, push_max: float, horizon: float,
+                names=tuple(DIRECTIONS)) -> dict:  # fmt: skip
     """Bracket search of the largest survived push per direction (module notes, (b))."""
     f = S.make_stand_rollout(wbc, horizon)
-    names = list(DIRECTIONS)
+    names = list(names)
     lo = dict.fromkeys(names, 0.0)  # survived
     hi = dict.fromkeys(names, push_max)  # assumed to fell; checked in round 0
     history = []
@@ -165,8 +167,13 @@ def main(argv=None) -> None:
     ap.add_argument("--horizon", type=float, default=2.0, help="s per push rollout")
     ap.add_argument("--batch", default="1,4", help="batch sizes for the timing")
     ap.add_argument("--parts", default="stand,push,timing")
+    ap.add_argument("--directions", default=",".join(DIRECTIONS),
+                    help=f"push directions, of: {', '.join(DIRECTIONS)}")  # fmt: skip
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
+    dirs = [d.strip() for d in a.directions.split(",")]
+    if bad := [d for d in dirs if d not in DIRECTIONS]:
+        ap.error(f"--directions: unknown {bad}; known: {', '.join(DIRECTIONS)}")
     jax.config.update("jax_enable_x64", True)
     robot = hzdjax.load_robot("digit")
     wbc = W.make_wbc(robot)
@@ -196,7 +203,8 @@ def main(argv=None) -> None:
         )
     if "push" in parts:
         print("(b) push search (0.2 s at the torso):", flush=True)
-        r = res["push"] = push_search(wbc, st, a.push_batch, a.rounds, a.push_max, a.horizon)
+        r = res["push"] = push_search(wbc, st, a.push_batch, a.rounds, a.push_max, a.horizon,
+                                          dirs)  # fmt: skip
         print("| direction | survived (N) | fell (N) |\n|---|---:|---:|")
         for n in DIRECTIONS:
             print(f"| {n} | {r['survived_N'][n]:.0f} | {r['fell_N'][n]:.0f} |")
