@@ -112,7 +112,8 @@ def _c_worker(job):
         d.qpos[:], d.qvel[:] = np.asarray(qpos[k]), np.asarray(qvel[k])
         mujoco.mj_forward(m, d)
         datas.append(d)
-    cs = jax.tree.map(lambda a: jnp.stack([a] * len(mine)), initial_control_state())
+    cs = jax.tree.map(lambda *a: jnp.stack(a),
+                      *[initial_control_state(x0=float(d.qpos[0])) for d in datas])  # fmt: skip
 
     def sensed():
         obs = [ro.sense_c(sx, m, d).sensed for d in datas]

@@ -5,7 +5,7 @@
                         [--devices all|N]
                                           solve a grid of gaits, write the gait library
     hzdjax validate DIR [--steps N] [--perturb SPEC ...] [--phase time|state]
-                        [--controller pd|wbc] [--placement-gain S]
+                        [--controller pd|wbc] [--placement-gain S] [--placement-integral K]
                                           roll out the library's converged gaits in MJX,
                                           write validation.csv and heatmaps
     hzdjax simulate DIR [--speeds A:B] [--steps N] [--step-length L]
@@ -121,7 +121,8 @@ def _cmd_validate(args) -> int:
 
     perts = args.perturb or ["none"]
     v = validate(args.dir, steps=args.steps, perturbations=perts, phase=args.phase,
-                 controller=args.controller, placement_gain=args.placement_gain)  # fmt: skip
+                 controller=args.controller, placement_gain=args.placement_gain,
+                 placement_integral=args.placement_integral)  # fmt: skip
     rate = f"{100 * v.pass_rate:.1f} %" if v.rows else "n/a"
     n_pass = sum(r["passed"] for r in v.rows)
     print(f"validated {v.n_validated} of {v.n_gaits} gaits (converged) x {len(perts)} "
@@ -250,6 +251,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--placement-gain", type=float, default=None, metavar="S",
                    help="swing-foot placement by the velocity error (s; default 0 for pd, "
                    "0.3 for wbc)")  # fmt: skip
+    v.add_argument("--placement-integral", type=float, default=None, metavar="K",
+                   help="integral action of the placement on the speed: each touchdown adds "
+                   "K times the step's mean speed error to the velocity it acts on "
+                   "(default 0)")  # fmt: skip
     v.set_defaults(func=_cmd_validate)
     m = sub.add_parser("simulate", help="walk a speed schedule by switching library gaits, "
                        "or stand under pushes (--scenario stand)")  # fmt: skip

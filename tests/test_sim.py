@@ -375,6 +375,43 @@ def test_placement_moves_the_swing_foot_along_the_velocity_error(digit):
     np.testing.assert_allclose(np.diag(J @ G), [1.0, 1.0], atol=1e-12)  # foot moves by dp
 
 
+def test_placement_integral_action(digit):
+    """ControlConfig.placement_integral: at a touchdown the step's mean speed error (base x
+    travelled over the step's time, against the gait's step length / T) times the gain is
+    added to the velocity bias (clamped); between touchdowns the bias holds; the placement
+    acts on velocity error + bias (a slow walk lands the swing foot shorter)."""
+    from hzdjax.sim import control as C
+
+    ki, k, tau = 0.5, 0.2, 0.5
+    ctl = C.make_controller(digit, ControlConfig(placement_gain=k, placement_integral=ki))
+    T, span = 0.5, 0.3  # the gait: 0.3 m a step in 0.5 s (0.6 m/s)
+    p = SimpleNamespace(T=jnp.asarray(T), theta_plus=jnp.asarray(-0.15),
+                        theta_minus=jnp.asarray(0.15), tau_nodes=jnp.linspace(0, 1, 3),
+                        v_nodes=jnp.tile(jnp.array([0.6, 0.0]), (3, 1)))  # fmt: skip
+    st = C.ControlState(jnp.asarray(1.0), jnp.asarray(0), jnp.asarray(2), jnp.asarray(0.4),
+                        jnp.asarray(0.01))  # fmt: skip
+    qpos = np.zeros(digit.sim_mj.nq)
+    qpos[0] = 0.4 + 0.27  # 0.27 m in 0.5 s: 0.54 m/s, 10 % slow
+    force = jnp.asarray([0.0, 1e4])  # the swing (right) foot loaded: a touchdown
+    s = SimpleNamespace(t=jnp.asarray(1.0 + T), qpos=jnp.asarray(qpos), foot_force=force)
+    new, td = C.detect_touchdown(ctl, p, st, s)
+    assert bool(td) and int(new.steps) == 3 and float(new.x_touchdown) == qpos[0]
+    assert float(new.v_bias) == pytest.approx(0.01 + ki * (0.54 - span / T), abs=1e-12)
+    early = SimpleNamespace(t=jnp.asarray(1.1), qpos=jnp.asarray(qpos), foot_force=force)
+    held, td = C.detect_touchdown(ctl, p, st, early)  # before min_phase: no touchdown
+    assert not bool(td) and float(held.v_bias) == 0.01
+    qpos[0] = 0.4 + 10.0  # a runaway step: the bias is clamped
+    big, _ = C.detect_touchdown(ctl, p, st, SimpleNamespace(t=s.t, qpos=jnp.asarray(qpos),
+                                                            foot_force=force))  # fmt: skip
+    assert float(big.v_bias) == C.V_BIAS_MAX
+    qvel = np.zeros(digit.sim_mj.nv)
+    qvel[0] = 0.6  # on the reference speed now: the bias alone places the foot
+    off, _ = C._placement(ctl, p, new, SimpleNamespace(qvel=jnp.asarray(qvel)), tau, 1.0)
+    dp = np.array([k * float(new.v_bias) * tau, 0.0])
+    np.testing.assert_allclose(np.asarray(off), C.placement_map(digit) @ dp, atol=1e-12)
+    assert dp[0] < 0  # slow: the swing foot lands shorter
+
+
 def test_torso_map_turns_the_torso(digit):
     """torso_map: an output change G[:, a] eps with the stance foot held (the base found by
     Newton on MuJoCo's opt model: mj_kinematics, mj_comPos, mj_jacSite) turns the base roll

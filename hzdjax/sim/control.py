@@ -57,6 +57,9 @@ LEFT, RIGHT = 0, 1
 FRICTION_V = 0.05  # rad/s, smoothing of the dry-friction feedforward's sign
 
 
+V_BIAS_MAX = 0.5  # m/s, the integral action's clamp (anti-windup)
+
+
 class ControlConfig(NamedTuple):
     """Controller settings (static: they shape the compiled program)."""
 
@@ -70,6 +73,9 @@ class ControlConfig(NamedTuple):
     friction_ff: bool = True  # add the sim joints' damping and dry friction (the opt model has
     # neither) along the reference velocity: d dr/dt + f_loss tanh((dr/dt) / FRICTION_V)
     placement_gain: float = 0.0  # s; swing-foot placement by the base velocity error (0: off)
+    placement_integral: float = 0.0  # per step: integral action on the speed through the
+    # placement (each touchdown adds this times the step's mean speed error to a velocity
+    # bias the placement acts on; 0: off; needs placement_gain > 0), see :func:`_placement`
     torso_gain: float = 0.0  # torso roll/pitch error fed back through the stance hip (0: off,
     # 1: the whole error; free-floating bases only), see :func:`torso_map`
 
@@ -93,6 +99,8 @@ class ControlState(NamedTuple):
     t_touchdown: jnp.ndarray  # () time of the last touchdown (s)
     stance: jnp.ndarray  # () int, LEFT or RIGHT
     steps: jnp.ndarray  # () int, touchdowns so far
+    x_touchdown: jnp.ndarray = 0.0  # () base x at the last touchdown (m)
+    v_bias: jnp.ndarray = 0.0  # () speed bias of the placement's integral action (m/s)
 
 
 class Sensed(NamedTuple):
@@ -312,8 +320,10 @@ def _gains(ctl: Controller, robot: Robot):
     return inertia * c.omega**2, 2.0 * c.zeta * c.omega * inertia
 
 
-def initial_control_state(dtype=jnp.float64) -> ControlState:
-    return ControlState(jnp.zeros((), dtype), jnp.asarray(LEFT), jnp.asarray(0))
+def initial_control_state(dtype=jnp.float64, x0=0.0) -> ControlState:
+    """At t = 0, left stance, no steps; ``x0`` the base's initial x (qpos[0])."""
+    z = jnp.zeros((), dtype)
+    return ControlState(z, jnp.asarray(LEFT), jnp.asarray(0), z + x0, z)
 
 
 def _phase(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
@@ -352,26 +362,37 @@ def detect_touchdown(ctl: Controller, p: ControlParams, st: ControlState, s: Sen
     td = (elapsed >= c.min_phase) & (
         (f_swing > ctl.force_threshold) | (elapsed >= c.fallback_phase)
     )
+    v_bias = st.v_bias
+    if c.placement_integral:  # the step's mean speed against the gait's (step length / T)
+        speed = (s.qpos[0] - st.x_touchdown) / jnp.maximum(s.t - st.t_touchdown, 1e-3)
+        err = speed - (p.theta_minus - p.theta_plus) / p.T
+        v_bias = jnp.where(td, jnp.clip(v_bias + c.placement_integral * err, -V_BIAS_MAX,
+                                        V_BIAS_MAX), v_bias)  # fmt: skip
     new = ControlState(
         t_touchdown=jnp.where(td, s.t, st.t_touchdown),
         stance=jnp.where(td, 1 - st.stance, st.stance),
         steps=st.steps + td.astype(st.steps.dtype),
+        x_touchdown=jnp.where(td, s.qpos[0], st.x_touchdown),
+        v_bias=v_bias,
     )
     return new, td
 
 
 def _placement(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed, tau, dtau):
-    """Swing-foot placement (Raibert-style): the foot lands dp = k (v - v_gait(tau)) further
-    along the base velocity error, k = ``placement_gain``, phased in linearly over the step
-    (no jump at touchdown); outputs offset by ``placement @ dp`` in the gait's labelling
-    (right stance: the error seen in the mirrored world)."""
+    """Swing-foot placement (Raibert-style): the foot lands dp = k (v - v_gait(tau) + b)
+    further along the base velocity error, k = ``placement_gain``, phased in linearly over
+    the step (no jump at touchdown); outputs offset by ``placement @ dp`` in the gait's
+    labelling (right stance: the error seen in the mirrored world). b = (v_bias, 0): the
+    integral action (``placement_integral``; zero when off), the sum of the past steps'
+    mean speed errors times that gain: the proportional placement alone leaves a steady
+    speed error (the sim's springs and friction differ from the opt model)."""
     k = ctl.config.placement_gain
     if k == 0.0:
         return 0.0, 0.0
     flip = jnp.where(st.stance == RIGHT, ctl.mirror_y, 1.0)
     v = jnp.stack([s.qvel[0], flip * s.qvel[1]])  # planar: placement[:, 1] = 0
     v_ref = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.v_nodes)
-    dp = k * (v - v_ref)
+    dp = k * (v - v_ref + jnp.stack([st.v_bias, 0.0 * st.v_bias]))
     G = jnp.asarray(ctl.placement, dp.dtype)
     return G @ (dp * tau), G @ (dp * dtau)
 

@@ -319,7 +319,7 @@ def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qv
     :func:`hzdjax.sim.wbc_walk.make_walk_step`)."""
     step = pd_step(sx) if step is None else step
     d = _init_mjx(sx, m, qpos0, qvel0 + pert.dqvel)
-    cs = initial_control_state(qpos0.dtype)
+    cs = initial_control_state(qpos0.dtype, qpos0[0])
     ob0 = sense_mjx(sx, d)
     ev = _record(_empty_events(qpos0.dtype), 0, jnp.asarray(True), ob0, cs.stance)
     nbody = sx.robot.sim_mj.nbody
@@ -387,7 +387,7 @@ def rollout_c(sx: SimSetup, params: ControlParams, qpos0, qvel0, pert: Perturbat
     d.qpos[:], d.qvel[:] = np.asarray(qpos0), np.asarray(qvel0) + np.asarray(pert.dqvel)
     mujoco.mj_forward(m, d)
     ctl_fn = sx.ctl_fn
-    cs = initial_control_state()
+    cs = initial_control_state(x0=float(d.qpos[0]))
     ob = sense_c(sx, m, d)
     ev = _record(_empty_events(jnp.float64), 0, jnp.asarray(True), ob, cs.stance)
     samples = []

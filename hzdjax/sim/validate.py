@@ -32,6 +32,7 @@ CONTROLLERS = ("pd", "wbc")  # the HZD output PD controller, the whole-body QP (
 # (Digit, 0.3 m at 0.6 m/s: without placement it slowed from 0.70 to 0.47 m/s over 17 steps;
 # with 0.15-0.3 s it settled at 0.54-0.56 m/s for 21 steps)
 PLACEMENT_DEFAULT = {"pd": 0.0, "wbc": 0.3}
+INTEGRAL_DEFAULT = {"pd": 0.0, "wbc": 0.0}  # the placement's integral action (per step)
 CPU_BATCH = 4  # gaits per call of the QP rollouts on a CPU (see _simulate)
 
 
@@ -156,12 +157,15 @@ def load_gaits(path: Path, idx) -> list:
 
 
 def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "state",
-             controller: str = "pd", placement_gain=None) -> Validation:  # fmt: skip
+             controller: str = "pd", placement_gain=None,
+             placement_integral=None) -> Validation:  # fmt: skip
     """Roll out every converged gait of ``folder``'s library under ``perturbations`` (specs)
     for ``steps`` steps under ``controller`` (pd: the HZD output PD, wbc: the whole-body
     QP); write validation.csv and the heatmaps (atomically; ``_wbc`` before the extension
     for the QP controller). ``placement_gain``: swing-foot placement (s), default
-    ``PLACEMENT_DEFAULT[controller]``."""
+    ``PLACEMENT_DEFAULT[controller]``; ``placement_integral``: its integral action on the
+    speed (per step, ``ControlConfig.placement_integral``), default
+    ``INTEGRAL_DEFAULT[controller]``."""
     import hzdjax
 
     d = Path(folder)
@@ -175,6 +179,11 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
         placement_gain = PLACEMENT_DEFAULT[controller]
     if not (np.isfinite(placement_gain) and placement_gain >= 0):
         raise ConfigError(None, "--placement-gain", f"{placement_gain!r}: a gain >= 0 (s)")
+    if placement_integral is None:
+        placement_integral = INTEGRAL_DEFAULT[controller]
+    if not (np.isfinite(placement_integral) and 0 <= placement_integral <= 2):
+        raise ConfigError(None, "--placement-integral",
+                          f"{placement_integral!r}: a gain in [0, 2] (per step)")  # fmt: skip
     specs = parse_perturbations(perturbations)
     if not d.is_dir():
         raise HzdError(d, "validate", "not a folder" if d.exists() else "folder not found")
@@ -185,7 +194,8 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     idx = np.flatnonzero(lib.table["status"] == "converged")
     rows = []
     if len(idx):
-        m = _simulate(lib, idx, specs, int(steps), phase, controller, float(placement_gain))
+        m = _simulate(lib, idx, specs, int(steps), phase, controller, float(placement_gain),
+                      float(placement_integral))  # fmt: skip
         for a, i in enumerate(idx):
             t = lib.table[i]
             for b, sp in enumerate(specs):
@@ -227,7 +237,8 @@ class RolloutInputs(NamedTuple):
     qvel: object
 
 
-def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0) -> RolloutInputs:
+def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0,
+                   placement_integral: float = 0.0) -> RolloutInputs:  # fmt: skip
     """Everything a batched rollout of the library's gaits ``idx`` needs."""
     import jax.numpy as jnp
 
@@ -237,7 +248,8 @@ def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0) -> Rollout
 
     robot, prob = library_problem(lib)
     gaits = load_gaits(lib.path, idx)
-    sx = ro.setup(robot, ControlConfig(phase=phase, placement_gain=placement_gain))
+    sx = ro.setup(robot, ControlConfig(phase=phase, placement_gain=placement_gain,
+                                       placement_integral=placement_integral))  # fmt: skip
     params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in gaits])
     starts = [initial_state(robot, g) for g in gaits]
     qpos = jnp.asarray(np.stack([s.qpos for s in starts]))
@@ -246,7 +258,7 @@ def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0) -> Rollout
 
 
 def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
-              placement_gain: float = 0.0):  # fmt: skip
+              placement_gain: float = 0.0, placement_integral: float = 0.0):  # fmt: skip
     """Metrics (numpy, (n_gaits, n_perts)) of one batched MJX call."""
     import jax
     import jax.numpy as jnp
@@ -254,7 +266,8 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
     from hzdjax.sim import rollout as ro
     from hzdjax.sim.metrics import batch_metrics
 
-    robot, _, gaits, sx, params, qpos, qvel = rollout_inputs(lib, idx, phase, placement_gain)
+    robot, _, gaits, sx, params, qpos, qvel = rollout_inputs(lib, idx, phase, placement_gain,
+                                                             placement_integral)  # fmt: skip
     perts = ro.stack([ro.nominal(robot, **sp.kw) for sp in specs])
     duration = steps * float(max(g.T for g in gaits)) * DURATION_FACTOR
     step = None
