@@ -204,9 +204,9 @@ def main(argv=None) -> None:
     if "push" in parts:
         print("(b) push search (0.2 s at the torso):", flush=True)
         r = res["push"] = push_search(wbc, st, a.push_batch, a.rounds, a.push_max, a.horizon,
-                                          dirs)  # fmt: skip
+                                      dirs)  # fmt: skip
         print("| direction | survived (N) | fell (N) |\n|---|---:|---:|")
-        for n in DIRECTIONS:
+        for n in dirs:
             print(f"| {n} | {r['survived_N'][n]:.0f} | {r['fell_N'][n]:.0f} |")
     if "timing" in parts:
         res["timing"] = [timing(wbc, st, int(b)) for b in a.batch.split(",")]
