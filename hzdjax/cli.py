@@ -254,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--placement-integral", type=float, default=None, metavar="K",
                    help="integral action of the placement on the speed: each touchdown adds "
                    "K times the step's mean speed error to the velocity it acts on "
-                   "(default 0)")  # fmt: skip
+                   "(default 0 for pd, 0.5 for wbc)")  # fmt: skip
     v.set_defaults(func=_cmd_validate)
     m = sub.add_parser("simulate", help="walk a speed schedule by switching library gaits, "
                        "or stand under pushes (--scenario stand)")  # fmt: skip

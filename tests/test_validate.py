@@ -113,6 +113,18 @@ def test_bad_controller_exits_2(tmp_path, capsys):
     assert not (tmp_path / VALIDATION).exists()
 
 
+@pytest.mark.parametrize(
+    ("flag", "value"),
+    [("--placement-gain", "-0.1"), ("--placement-integral", "-1"),
+     ("--placement-integral", "3"), ("--placement-integral", "nan")],
+)  # fmt: skip
+def test_bad_placement_exits_2(tmp_path, flag, value, capsys):
+    assert cli.main(["validate", str(tmp_path), "--controller", "wbc", flag, value]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and flag in err and value in err
+    assert not (tmp_path / "validation_wbc.csv").exists()
+
+
 def test_parse_perturbation():
     assert parse_perturbation("none").kw == {}
     assert parse_perturbation(PUSH).kw == {

@@ -32,7 +32,9 @@ CONTROLLERS = ("pd", "wbc")  # the HZD output PD controller, the whole-body QP (
 # (Digit, 0.3 m at 0.6 m/s: without placement it slowed from 0.70 to 0.47 m/s over 17 steps;
 # with 0.15-0.3 s it settled at 0.54-0.56 m/s for 21 steps)
 PLACEMENT_DEFAULT = {"pd": 0.0, "wbc": 0.3}
-INTEGRAL_DEFAULT = {"pd": 0.0, "wbc": 0.0}  # the placement's integral action (per step)
+# the placement's integral action on the speed (per step) by default (Digit, 0.3 m at 0.6
+# m/s under the QP: speed error -7.0 % without, -1.8 % with 0.5; 27 and 29 steps in 15 s)
+INTEGRAL_DEFAULT = {"pd": 0.0, "wbc": 0.5}
 CPU_BATCH = 4  # gaits per call of the QP rollouts on a CPU (see _simulate)
 
 
