@@ -140,11 +140,6 @@ def _ipopt_warm(job):
     s.warmup(z0, p)
 
 
-# IPOPT started at our solution (barrier and bound push small: a warm start), to see whether
-# the reference finds our point optimal (as tests/test_ipm.py's Digit grid test)
-IPOPT_WARM = (("mu_init", 1e-9), ("bound_push", 1e-10), ("bound_frac", 1e-10))
-
-
 def _ipopt_worker(item):
     point, job, z_ours = item
     s, z0, p = _ipopt_solver(job)
@@ -155,8 +150,10 @@ def _ipopt_worker(item):
     r = {"status": sol.status.word, "iterations": sol.iterations, "objective": sol.objective,
          "max_violation": sol.max_violation, "solve_time_s": sol.solve_time,
          "compile_s": t_c}  # fmt: skip
-    if z_ours is not None:
-        w = s.solve(z_ours, p, dataclasses.replace(s.options, extra=IPOPT_WARM))
+    if z_ours is not None:  # is our point optimal for the reference too (a warm start)?
+        from hzdjax.solver.ipopt import WARM_START
+
+        w = s.solve(z_ours, p, dataclasses.replace(s.options, extra=WARM_START))
         r["from_ours"] = {"status": w.status.word, "iterations": w.iterations,
                           "objective": w.objective, "max_violation": w.max_violation}  # fmt: skip
     return point, r

@@ -133,31 +133,35 @@ def test_kkt_solve_matches_dense(prob, batch):
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
 
 
+def _grid_against_ipopt(prob, steps, speeds, max_iter):
+    """A grid (steps x speeds) from the generic guess: ours in one batch, IPOPT from the same
+    guesses -> (points, targets, our solutions, IPOPT's solver, IPOPT's solutions)."""
+    from hzdjax.collocation import generic_guess_batch
+    from hzdjax.solver.ipopt import IpoptSolver
+
+    pts = [(a, b) for a in steps for b in speeds]
+    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
+    Z0 = generic_guess_batch(prob, P)
+    ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=max_iter)).solve_batch(Z0, P)
+    ref_solver = IpoptSolver(prob.nlp, P[0])
+    ref = [ref_solver.solve(z, p) for z, p in zip(Z0, P, strict=True)]
+    agree = np.mean([o.status == r.status for o, r in zip(ours, ref, strict=True)])
+    assert agree >= 0.98, [(o.status.word, r.status.word) for o, r in zip(ours, ref, strict=True)]
+    return pts, P, ours, ref_solver, ref
+
+
 @pytest.mark.slow
 def test_grid_5x5_matches_ipopt(prob):
     """The 5 x 5 five-link grid (step 0.3-0.5 m x speed 0.5-0.8 m/s) in one batch: status
     agrees with IPOPT on >= 98 % of the points, objectives within 1e-6 where both converge,
     violation <= 1e-8 (about 6 min on a 2-core CPU, most of it compilation)."""
-    from hzdjax.collocation import generic_guess_batch
-    from hzdjax.solver.ipopt import IpoptSolver
-
-    pts = [(a, b) for a in np.linspace(0.3, 0.5, 5) for b in np.linspace(0.5, 0.8, 5)]
-    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
-    Z0 = generic_guess_batch(prob, P)
-    ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=300)).solve_batch(Z0, P)
-    ref_solver = IpoptSolver(prob.nlp, P[0])
-    ref = [ref_solver.solve(z, p) for z, p in zip(Z0, P, strict=True)]
-    agree = np.mean([o.status == r.status for o, r in zip(ours, ref, strict=True)])
-    assert agree >= 0.98, [(o.status.word, r.status.word) for o, r in zip(ours, ref, strict=True)]
+    _, _, ours, _, ref = _grid_against_ipopt(
+        prob, np.linspace(0.3, 0.5, 5), np.linspace(0.5, 0.8, 5), 300
+    )
     for o, r in zip(ours, ref, strict=True):
         if o.status == r.status == Status.CONVERGED:
             assert o.max_violation <= FEAS_TOL
             assert abs(o.objective - r.objective) <= OBJ_RTOL * abs(r.objective)
-
-
-# IPOPT started at a solution of ours: barrier and bound push small (a warm start), so that
-# it polishes the point it is given rather than walking off it
-IPOPT_WARM = (("mu_init", 1e-9), ("bound_push", 1e-10), ("bound_frac", 1e-10))
 
 
 @pytest.mark.slow
@@ -170,25 +174,19 @@ def test_digit_grid_3x3_matches_ipopt(digit):
     the IPOPT pool finished), so the objective is checked where the reference says it is
     optimal: IPOPT started at each of our solutions converges there again, its objective
     within 1e-6 of ours (over an hour on a 2-core CPU: IPOPT takes ~4-5 min a Digit gait)."""
-    from hzdjax.collocation import generic_guess_batch
-    from hzdjax.solver.ipopt import IpoptOptions, IpoptSolver
+    from hzdjax.solver.ipopt import WARM_START, IpoptOptions
 
     prob = GaitProblem(digit, GaitConfig(n_intervals=10))
-    pts = [(a, b) for a in np.linspace(0.15, 0.45, 3) for b in np.linspace(0.3, 1.0, 3)]
-    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
-    Z0 = generic_guess_batch(prob, P)
-    ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=500)).solve_batch(Z0, P)
-    ref_solver = IpoptSolver(prob.nlp, P[0])
-    ref = [ref_solver.solve(z, p) for z, p in zip(Z0, P, strict=True)]
-    warm = IpoptOptions(extra=IPOPT_WARM)
+    pts, P, ours, ref_solver, ref = _grid_against_ipopt(
+        prob, np.linspace(0.15, 0.45, 3), np.linspace(0.3, 1.0, 3), 500
+    )
+    warm = IpoptOptions(extra=WARM_START)
     back = [ref_solver.solve(o.z, p, warm) for o, p in zip(ours, P, strict=True)]
     for (a, b), o, r, w in zip(pts, ours, ref, back, strict=True):  # the record, with -s
         print(f"{a:.3f} m {b:.3f} m/s: ours {o.status.word} {o.iterations} it "
               f"J {o.objective:.9g} viol {o.max_violation:.1e} | IPOPT {r.status.word} "
               f"{r.iterations} it J {r.objective:.9g} viol {r.max_violation:.1e} | IPOPT "
               f"from ours {w.status.word} {w.iterations} it J {w.objective:.9g}")  # fmt: skip
-    agree = np.mean([o.status == r.status for o, r in zip(ours, ref, strict=True)])
-    assert agree >= 0.98, [(o.status.word, r.status.word) for o, r in zip(ours, ref, strict=True)]
     for o, r, w in zip(ours, ref, back, strict=True):
         if o.status == r.status == Status.CONVERGED:
             assert o.max_violation <= 1e-6 and r.max_violation <= 1e-6

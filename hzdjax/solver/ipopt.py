@@ -24,6 +24,11 @@ _STATUS = {0: Status.CONVERGED, 1: Status.ACCEPTABLE, 2: Status.INFEASIBLE,
            -1: Status.MAX_ITERATIONS, -13: Status.NON_FINITE}  # fmt: skip
 
 
+# IPOPT started at a known solution (a warm start): barrier and bound push small, so that it
+# polishes the point it is given rather than walking off it (pass as IpoptOptions.extra)
+WARM_START = (("mu_init", 1e-9), ("bound_push", 1e-10), ("bound_frac", 1e-10))
+
+
 @dataclasses.dataclass(frozen=True)
 class IpoptOptions:
     tol: float = 1e-8
