@@ -111,10 +111,11 @@ def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, prev_ll, prev_
     Hxx = Hxx.at[:nl, :nl].add(prev_ll)
     Jx = Jk[:, ix]
     A = jnp.block([[Hxx, Jx.T], [Jx, -jnp.diag(dyd)]])
-    C = (1.0 - last) * jnp.concatenate([Hk[ix, il], Jk[:, il]], 0)
+    to_link = jnp.concatenate([Hk[ix, il], Jk[:, il]], 0)  # the stage's link columns
+    C = (1.0 - last) * to_link  # the next stage's, or (last stage) the final block's
     Et = jnp.concatenate([Hk[ix, it].at[:nl].add(prev_lt), Jk[:, it]], 0)  # theta columns
     E = jnp.zeros((nx + ncs, nG), Hk.dtype).at[:, th].set(Et)
-    E = E.at[:, link].add(last * jnp.concatenate([Hk[ix, il], Jk[:, il]], 0))
+    E = E.at[:, link].add(last * to_link)
     E = E.at[:nx, :ng].add(first * blk.Hb[:nx, nx:])
     E = E.at[:nx, ng:].add(first * blk.Jb[:, :nx].T)
     return A, C, E
