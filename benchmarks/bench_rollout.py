@@ -2,11 +2,20 @@
 a pool of CPU processes, same controller, same gaits.
 
     python benchmarks/bench_rollout.py LIBRARY_DIR [--steps 20] [--procs 16] [--all]
-        [--phase state] [--max-gaits N] [--out benchmarks/results/rollout-<robot>.json]
+        [--phase state] [--max-gaits N] [--copies K] [--segment 1.0] [--mjx-budget S]
+        [--c-budget S] [--full] [--out benchmarks/results/rollout-<robot>.json]
 
-MJX: one jitted call, ``vmap`` over the gaits of a ``lax.scan`` of ``mjx.step`` with the HZD
-output controller at every physics step (hzdjax.sim.rollout.make_rollout), timed with and
-without compilation. MuJoCo C: the gaits split over ``--procs`` processes (JAX on the CPU
+MJX: ``vmap`` over the gaits of a ``lax.scan`` of ``mjx.step`` with the HZD output
+controller at every physics step (hzdjax.sim.rollout.make_rollout), run as jitted calls of
+``--segment`` simulated seconds each (one program; progress printed), timed with and without
+compilation. ``--mjx-budget`` / ``--c-budget`` cut either side short for a time-limited
+machine: throughput is then over the steps done, and the pass rate is not reported.
+The rollouts stop once every gait has fallen or walked ``--steps`` steps (the metrics do not
+change after that; hzdjax.sim.metrics.Settled), unless ``--full``; MuJoCo C then runs the
+same number of physics steps. ``--copies K``: K rollouts per gait (the first nominal, the
+others with 0.05 rad/s initial joint-velocity noise) on both sides, for the throughput of a
+larger batch; the pass rate is the nominal copies'.
+MuJoCo C: the gaits split over ``--procs`` processes (JAX on the CPU
 there); each process steps its gaits' MjData in lock step with ``mj_step`` and calls the same
 controller once per physics step, jitted and vmapped over its gaits, so the controller costs
 one dispatch per step and process rather than one per gait (the threading of
@@ -50,30 +59,55 @@ def _prepare(lib_dir: str, phase: str, take_all: bool, max_gaits: int | None):
     return r.robot, r.setup, r.params, r.qpos, r.qvel, lib.table[idx], idx, r.gaits
 
 
-def run_mjx(lib_dir, phase, take_all, max_gaits, steps, duration_factor):
+def _copies(nv: int, k: int) -> np.ndarray:
+    """(k, nv) initial joint-velocity offsets: copy 0 none, the others 0.05 rad/s noise."""
+    rng = np.random.default_rng(0)
+    dq = np.zeros((k, nv))
+    dq[1:, 6:] = 0.05 * rng.standard_normal((k - 1, nv - 6))
+    return dq
+
+
+def run_mjx(lib_dir, phase, take_all, max_gaits, steps, duration_factor, segment, budget,
+            full, copies):  # fmt: skip
     import jax
     import jax.numpy as jnp
 
     from hzdjax.sim import rollout as ro
-    from hzdjax.sim.metrics import batch_metrics
+    from hzdjax.sim.metrics import Settled, batch_metrics
 
     robot, sx, params, qpos, qvel, rows, idx, gaits = _prepare(lib_dir, phase, take_all,
                                                                max_gaits)  # fmt: skip
     duration = steps * float(max(g.T for g in gaits)) * duration_factor
-    perts = ro.stack([ro.nominal(robot)])
-    print(f"MJX: {len(idx)} gaits, {duration:.1f} s each (timestep {sx.timestep} s)", flush=True)
-    f = ro.make_rollout(sx, duration)
+    dqs = _copies(robot.sim_mj.nv, copies)
+    perts = ro.stack([ro.nominal(robot, dqvel=dq) for dq in dqs])
+    f = ro.make_rollout(sx, duration, segment=segment)
+    print(f"MJX: {len(idx)} gaits x {copies}, {f.physics_steps * sx.timestep:.1f} s each (timestep "
+          f"{sx.timestep} s, {f.segments} calls of {f.blocks * f.log_every} steps)",
+          flush=True)  # fmt: skip
     t0 = time.perf_counter()
-    compiled = f.lower(params, qpos, qvel, perts).compile()  # AOT: compile timed apart
+    f.compile(params, qpos, qvel, perts)  # AOT: compile timed apart
     t_compile = time.perf_counter() - t0
     print(f"MJX: compiled in {t_compile:.1f} s", flush=True)
     t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(params, qpos, qvel, perts))
+    every = max(1, f.segments // 10)
+
+    def progress(k, n):
+        if k % every == 0 or k == n:
+            print(f"MJX: {k}/{n} segments, {time.perf_counter() - t0:.1f} s", flush=True)
+
+    deadline = None if budget is None else t0 + budget
+    until = None if full else Settled(steps)
+    out = jax.block_until_ready(f(params, qpos, qvel, perts, progress, deadline, until))
     t_run = time.perf_counter() - t0
-    print(f"MJX: rolled out in {t_run:.1f} s", flush=True)
+    n_log = int(out.log.t.shape[2])
+    n_phys = n_log * f.log_every
+    settled = until is not None and until.done
+    complete = n_log == f.n_log or settled
+    why = " (every gait fallen or at its steps)" if settled else ""
+    print(f"MJX: rolled out {n_phys} physics steps in {t_run:.1f} s{why}"
+          f"{'' if complete else ' (stopped at the time budget)'}", flush=True)  # fmt: skip
     m = batch_metrics(out, jnp.asarray(rows["step_length"]), jnp.asarray(rows["speed"]), steps)
     m = jax.tree.map(lambda a: np.asarray(a)[:, 0], m)
-    n_phys = int(out.log.t.shape[2]) * max(1, round(0.01 / sx.timestep))
     mem = None
     try:
         stats = jax.devices()[0].memory_stats() or {}
@@ -81,16 +115,18 @@ def run_mjx(lib_dir, phase, take_all, max_gaits, steps, duration_factor):
     except Exception:  # noqa: BLE001 - not every backend reports memory
         pass
     return {
-        "gaits": len(idx), "physics_steps_per_gait": n_phys, "duration_s": duration,
-        "timestep_s": sx.timestep, "wall_first_s": t_compile + t_run, "wall_s": t_run,
-        "compile_s": t_compile, "steps_per_s": len(idx) * n_phys / t_run,
+        "gaits": len(idx), "physics_steps_per_gait": n_phys, "complete": complete,
+        "physics_steps_planned": f.physics_steps, "duration_s": n_phys * sx.timestep,
+        "timestep_s": sx.timestep, "segments": f.segments, "wall_first_s": t_compile + t_run,
+        "wall_s": t_run, "compile_s": t_compile, "copies": copies,
+        "rollouts": len(idx) * copies, "steps_per_s": len(idx) * copies * n_phys / t_run,
         "peak_device_bytes": mem, "metrics": m, "rows": rows, "idx": idx,
     }  # fmt: skip
 
 
 def _c_worker(job):
     """One process: its gaits stepped in lock step on MuJoCo C, the controller vmapped."""
-    lib_dir, phase, take_all, max_gaits, part, n_parts, n_phys = job
+    lib_dir, phase, take_all, max_gaits, part, n_parts, n_phys, budget, copies = job
     import jax
     import jax.numpy as jnp
     import mujoco
@@ -103,13 +139,15 @@ def _c_worker(job):
     mine = np.array_split(np.arange(len(idx)), n_parts)[part]
     if len(mine) == 0:
         return {"gaits": 0, "steps": 0, "wall_s": 0.0, "compile_s": 0.0, "touchdowns": []}
-    params = jax.tree.map(lambda a: a[mine], params)
+    params = jax.tree.map(lambda a: jnp.repeat(a[mine], copies, axis=0), params)
+    dqs = _copies(robot.sim_mj.nv, copies)
     ctl = jax.jit(jax.vmap(lambda p, cs, s: control(sx.ctl, p, cs, s)))
     m = robot.sim_mj
     datas = []
-    for k in mine:
+    for k in np.repeat(mine, copies):
         d = mujoco.MjData(m)
-        d.qpos[:], d.qvel[:] = np.asarray(qpos[k]), np.asarray(qvel[k])
+        d.qpos[:] = np.asarray(qpos[k])
+        d.qvel[:] = np.asarray(qvel[k]) + dqs[len(datas) % copies]
         mujoco.mj_forward(m, d)
         datas.append(d)
     cs = jax.tree.map(lambda *a: jnp.stack(a),
@@ -123,29 +161,36 @@ def _c_worker(job):
     jax.block_until_ready(ctl(params, cs, sensed()))  # compile
     t_compile = time.perf_counter() - t0
     t0 = time.perf_counter()
-    for _ in range(n_phys):
+    done = 0
+    while done < n_phys:
+        done += 1
         cs, u, _info = ctl(params, cs, sensed())
         u = np.asarray(u)
         for j, d in enumerate(datas):
             d.ctrl[:] = u[j]
             mujoco.mj_step(m, d)
+        if budget is not None and time.perf_counter() - t0 > budget:
+            break
     wall = time.perf_counter() - t0
-    return {"gaits": len(mine), "steps": len(mine) * n_phys, "wall_s": wall,
+    return {"gaits": len(datas), "steps": len(datas) * done, "wall_s": wall,
             "compile_s": t_compile, "touchdowns": np.asarray(cs.steps).tolist()}  # fmt: skip
 
 
-def run_c(lib_dir, phase, take_all, max_gaits, procs, n_phys):
+def run_c(lib_dir, phase, take_all, max_gaits, procs, n_phys, budget=None, copies=1):
     os.environ["JAX_PLATFORMS"] = "cpu"  # the workers' JAX (inherited by spawned children)
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
-    jobs = [(lib_dir, phase, take_all, max_gaits, i, procs, n_phys) for i in range(procs)]
+    jobs = [(lib_dir, phase, take_all, max_gaits, i, procs, n_phys, budget, copies)
+            for i in range(procs)]  # fmt: skip
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(procs) as pool:
         res = pool.map(_c_worker, jobs)
     wall_total = time.perf_counter() - t0
     steps = sum(r["steps"] for r in res)
+    planned = sum(r["gaits"] for r in res) * n_phys
     wall = max(r["wall_s"] for r in res)  # the pool's stepping time (slowest process)
     return {
-        "procs": procs, "steps": steps, "wall_s": wall, "wall_total_s": wall_total,
+        "procs": procs, "steps": steps, "complete": steps == planned, "wall_s": wall,
+        "wall_total_s": wall_total,
         "steps_per_s": steps / wall if wall > 0 else float("nan"),
         "touchdowns": [t for r in res for t in r["touchdowns"]],
     }  # fmt: skip
@@ -171,8 +216,43 @@ def main(argv=None) -> int:
     ap.add_argument("--all", action="store_true", help="every gait, not only converged ones")
     ap.add_argument("--max-gaits", type=int, default=None)
     ap.add_argument("--no-c", action="store_true", help="skip the MuJoCo C pool")
+    ap.add_argument(
+        "--segment",
+        type=float,
+        default=1.0,
+        help="simulated seconds per jitted MJX call (progress is printed)",
+    )
+    ap.add_argument(
+        "--mjx-budget",
+        type=float,
+        default=None,
+        help="stop the MJX rollout after the segment that passes S seconds",
+    )
+    ap.add_argument(
+        "--c-budget",
+        type=float,
+        default=None,
+        help="each MuJoCo C process stops stepping after S seconds",
+    )
+    ap.add_argument(
+        "--copies",
+        type=int,
+        default=1,
+        help="rollouts per gait (the first nominal, the others with velocity noise)",
+    )
+    ap.add_argument(
+        "--full",
+        action="store_true",
+        help="the whole duration, not only until every gait is decided",
+    )
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    if args.copies < 1:
+        ap.error(f"--copies must be >= 1, got {args.copies}")
+    for name in ("segment", "mjx_budget", "c_budget"):
+        v = getattr(args, name)
+        if v is not None and not v > 0:
+            ap.error(f"--{name.replace('_', '-')} must be > 0, got {v}")
 
     import jax
 
@@ -181,7 +261,8 @@ def main(argv=None) -> int:
 
     hzdjax.enable_compilation_cache()
     mj = run_mjx(args.library, args.phase, args.all, args.max_gaits, args.steps,
-                 DURATION_FACTOR)  # fmt: skip
+                 DURATION_FACTOR, args.segment, args.mjx_budget, args.full,
+                 args.copies)  # fmt: skip
     m, rows, idx = mj.pop("metrics"), mj.pop("rows"), mj.pop("idx")
     out = Path(args.out) if args.out else REPO / "benchmarks" / "results" / "rollout.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -191,7 +272,11 @@ def main(argv=None) -> int:
               "speed": float(rows["speed"][a]), "status": str(rows["status"][a]),
               "reason": failure_reason(m, a, args.steps)}
              for a, i in enumerate(idx) if not m.passed[a]]  # fmt: skip
-    print(f"MJX: passed {passed}/{n}", flush=True)
+    print(
+        f"MJX: passed {passed}/{n}"
+        f"{'' if mj['complete'] else ' (rollout cut short: not the pass rate)'}",
+        flush=True,
+    )
     c = None
     if not args.no_c:
         partial = {"library": str(args.library), "steps": args.steps, "mjx": mj, "c": None,
@@ -200,32 +285,39 @@ def main(argv=None) -> int:
         out.write_text(json.dumps(partial, indent=1, default=float))
         print(f"MuJoCo C: {args.procs} processes ...", flush=True)
         c = run_c(args.library, args.phase, args.all, args.max_gaits, args.procs,
-                  mj["physics_steps_per_gait"])  # fmt: skip
+                  mj["physics_steps_per_gait"], args.c_budget, args.copies)  # fmt: skip
     dev = jax.devices()[0]
     import mujoco
 
     res = {
         "library": str(args.library), "steps": args.steps, "phase": args.phase,
         "mjx": mj, "c": c, "ratio": (mj["steps_per_s"] / c["steps_per_s"]) if c else None,
-        "pass_rate": passed / n, "passed": passed, "rolled_out": n,
+        "pass_rate": passed / n if mj["complete"] else None, "passed": passed, "rolled_out": n,
         "mean_abs_speed_error": float(np.nanmean(np.abs(m.speed_error))),
         "survived_steps": np.asarray(m.steps).tolist(), "failures": fails,
+        "per_gait": {k: np.asarray(getattr(m, k)).tolist() for k in
+                     ("speed_error", "step_length_error", "tracking_rms", "saturation",
+                      "slip", "passed")},
+        "step_length": rows["step_length"].tolist(), "speed": rows["speed"].tolist(),
         "device": f"{dev.platform}: {getattr(dev, 'device_kind', '')}",
         "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__,
                      "python": platform.python_version()},
         "cpu_count": os.cpu_count(),
         "date": datetime.datetime.now().isoformat(timespec="seconds"),
     }  # fmt: skip
-    print(f"\nrollouts of {n} gaits, {args.steps} steps ({mj['duration_s']:.1f} s, "
+    print(f"\nrollouts of {n} gaits x {args.copies}, {args.steps} steps ({mj['duration_s']:.1f} s, "
           f"{mj['physics_steps_per_gait']} physics steps each), {res['device']}")  # fmt: skip
     print(f"{'backend':<26}{'wall (s)':>10}{'compile (s)':>13}{'steps/s':>14}")
-    print(f"{'MJX (one vmapped call)':<26}{mj['wall_s']:>10.2f}{mj['compile_s']:>13.1f}"
-          f"{mj['steps_per_s']:>14.4g}")  # fmt: skip
+    print(f"{'MJX (vmapped, jitted)':<26}{mj['wall_s']:>10.2f}{mj['compile_s']:>13.1f}"
+          f"{mj['steps_per_s']:>14.4g}{'' if mj['complete'] else '  (cut short)'}")  # fmt: skip
     if c:
         name = f"MuJoCo C, {c['procs']} procs"
-        print(f"{name:<26}{c['wall_s']:>10.2f}{'':>13}{c['steps_per_s']:>14.4g}")
+        print(f"{name:<26}{c['wall_s']:>10.2f}{'':>13}{c['steps_per_s']:>14.4g}"
+              f"{'' if c['complete'] else '  (cut short)'}")  # fmt: skip
         print(f"MJX / C throughput: {res['ratio']:.2f}x")
-    print(f"passed {passed}/{n} ({passed / n:.0%}): {args.steps} steps, |speed error| <= 10 %")
+    if mj["complete"]:
+        print(f"passed {passed}/{n} ({passed / n:.0%}): {args.steps} steps, "
+              "|speed error| <= 10 %")  # fmt: skip
     for f in fails[:20]:
         print(f"  {f['gait']} L={f['step_length']:.3f} v={f['speed']:.3f} ({f['status']}): "
               f"{f['reason']}")  # fmt: skip

@@ -82,26 +82,28 @@ def profile(prob, Z0, P, chunk):
 
 
 def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int) -> dict:
-    """The pool's figures from the points finished so far (``got``: point -> result)."""
-    rel = {str(i): abs(sols[i].objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
-           for i, r in got.items()
-           if r["status"] == "converged" and sols[i].status.word == "converged"}  # fmt: skip
+    """The pool's figures from the points finished so far (``got``: point -> result; the
+    from-the-guess fields, ``from_ours`` for the warm start, either may be missing yet)."""
     warm = {str(i): abs(sols[i].objective - r["from_ours"]["objective"])
             / max(abs(sols[i].objective), 1e-12)
             for i, r in got.items()
             if "from_ours" in r and r["from_ours"]["status"] == "converged"}  # fmt: skip
-    per_gait = float(np.mean([r["solve_time_s"] for r in got.values()]))
+    n_ours = sum("from_ours" in r for r in got.values())
+    got = {i: r for i, r in got.items() if "status" in r}  # from the guess
+    rel = {str(i): abs(sols[i].objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
+           for i, r in got.items()
+           if r["status"] == "converged" and sols[i].status.word == "converged"}  # fmt: skip
+    per_gait = float(np.mean([r["solve_time_s"] for r in got.values()])) if got else np.nan
     return {
         "procs": args.ipopt_procs, "points": sorted(got), "points_asked": n_jobs,
         "results": {str(i): got[i] for i in sorted(got)},
         "pool_wall_s": wall, "mean_solve_s_per_gait": per_gait,
         "pool_gaits_per_s_estimate": args.ipopt_procs / per_gait,
         "status_agree": float(np.mean([r["status"] == sols[i].status.word
-                                       for i, r in got.items()])),
+                                       for i, r in got.items()])) if got else None,
         "objective_rel_diff": rel,
         "objective_rel_diff_max": max(rel.values()) if rel else None,
-        "from_ours_converged": sum(r.get("from_ours", {}).get("status") == "converged"
-                                   for r in got.values()),
+        "from_ours_run": n_ours, "from_ours_converged": len(warm),
         "from_ours_objective_rel_diff": warm,
         "from_ours_objective_rel_diff_max": max(warm.values()) if warm else None,
     }  # fmt: skip
@@ -141,22 +143,24 @@ def _ipopt_warm(job):
 
 
 def _ipopt_worker(item):
+    """One pool item: IPOPT on grid point ``point`` from the generic guess (``z_ours`` None)
+    or warm-started at our solution ``z_ours`` (is our point optimal for the reference?)."""
     point, job, z_ours = item
     s, z0, p = _ipopt_solver(job)
     t0 = time.perf_counter()
     s.warmup(z0, p)
     t_c = time.perf_counter() - t0
-    sol = s.solve(z0, p)
-    r = {"status": sol.status.word, "iterations": sol.iterations, "objective": sol.objective,
-         "max_violation": sol.max_violation, "solve_time_s": sol.solve_time,
-         "compile_s": t_c}  # fmt: skip
-    if z_ours is not None:  # is our point optimal for the reference too (a warm start)?
+    if z_ours is not None:
         from hzdjax.solver.ipopt import WARM_START
 
         w = s.solve(z_ours, p, dataclasses.replace(s.options, extra=WARM_START))
-        r["from_ours"] = {"status": w.status.word, "iterations": w.iterations,
-                          "objective": w.objective, "max_violation": w.max_violation}  # fmt: skip
-    return point, r
+        return point, {"from_ours": {"status": w.status.word, "iterations": w.iterations,
+                                     "objective": w.objective, "max_violation": w.max_violation,
+                                     "solve_time_s": w.solve_time}}  # fmt: skip
+    sol = s.solve(z0, p)
+    return point, {"status": sol.status.word, "iterations": sol.iterations,
+                   "objective": sol.objective, "max_violation": sol.max_violation,
+                   "solve_time_s": sol.solve_time, "compile_s": t_c}  # fmt: skip
 
 
 def main(argv=None) -> int:
@@ -299,19 +303,24 @@ def main(argv=None) -> int:
         t3 = time.perf_counter()
         got = {}  # point -> result, written out as each one finishes
         with _cpu_env(), mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
-            items = [(int(i), j, sols[i].z if args.ipopt_from_ours else None)
-                     for i, j in zip(idx, jobs, strict=True)]  # fmt: skip
+            items = [(int(i), j, None) for i, j in zip(idx, jobs, strict=True)]
+            if args.ipopt_from_ours:  # first: short, so every point gets its check
+                items = [(int(i), j, sols[i].z) for i, j in zip(idx, jobs, strict=True)] + items
             it = pool.imap_unordered(_ipopt_worker, items)
-            for _ in jobs:
+            for _ in items:
                 left = args.ipopt_deadline - (time.perf_counter() - t3)
                 try:
                     i, r = it.next(timeout=max(left, 0.0)) if args.ipopt_deadline else it.next()
                 except mp.TimeoutError:
                     print(f"IPOPT pool: deadline of {args.ipopt_deadline:.0f} s reached, "
-                          f"{len(got)} of {len(jobs)} points done", flush=True)  # fmt: skip
+                          f"{sum('status' in r for r in got.values())} of {len(jobs)} points "
+                          "done from the guess", flush=True)  # fmt: skip
                     break
-                got[i] = r
-                print(f"  IPOPT point {i}: {r['status']} in {r['iterations']} iterations, "
+                got.setdefault(i, {}).update(r)
+                warm_start = "from_ours" in r
+                r = r["from_ours"] if warm_start else r
+                print(f"  IPOPT point {i}{' from our solution' if warm_start else ''}: "
+                      f"{r['status']} in {r['iterations']} iterations, "
                       f"{r['solve_time_s']:.1f} s", flush=True)  # fmt: skip
                 res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3, len(jobs))
                 res["speedup_vs_pool"] = (

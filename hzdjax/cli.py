@@ -122,7 +122,8 @@ def _cmd_validate(args) -> int:
     perts = args.perturb or ["none"]
     v = validate(args.dir, steps=args.steps, perturbations=perts, phase=args.phase,
                  controller=args.controller, placement_gain=args.placement_gain,
-                 placement_integral=args.placement_integral)  # fmt: skip
+                 placement_integral=args.placement_integral,
+                 progress=lambda line: print(line, flush=True))  # fmt: skip
     rate = f"{100 * v.pass_rate:.1f} %" if v.rows else "n/a"
     n_pass = sum(r["passed"] for r in v.rows)
     print(f"validated {v.n_validated} of {v.n_gaits} gaits (converged) x {len(perts)} "

@@ -179,6 +179,26 @@ def test_mjx_matches_mujoco_c(fivelink, sx_state, params_state, start, batch, fi
     np.testing.assert_allclose(mjx_log.foot_force, c.log.foot_force, atol=PARITY_TOL * 1e3)
 
 
+def test_segmented_rollout_matches_one_call(fivelink, sx_state, params_state, start, batch):
+    """The rollout run as 4 jitted segments (progress after each, one program called on its
+    own carry) gives the one-call rollout's logs, events and step count; a deadline already
+    passed stops it after the first segment."""
+    out, _ = batch
+    f = ro.make_rollout(sx_state, DURATION, segment=DURATION / 4)
+    assert f.segments == 4 and f.n_log == out.log.t.shape[2]
+    args = (ro.stack([params_state]), jnp.asarray(start.qpos)[None],
+            jnp.asarray(start.qvel)[None], _perturbations(fivelink))  # fmt: skip
+    seen = []
+    seg = f(*args, progress=lambda k, n: seen.append((k, n)))
+    assert seen == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    for a, b in zip(jax.tree.leaves(seg), jax.tree.leaves(out), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-9)
+    short = f(*args, deadline=0.0)
+    assert short.log.t.shape[2] == f.blocks
+    with pytest.raises(ValueError, match="segment"):
+        ro.make_rollout(sx_state, DURATION, segment=0.0)
+
+
 def test_walks_n_steps(batch, five_gait):
     """The state-phase closed loop walks N_STEPS steps (and on to the end of the rollout)
     at the gait's speed within 10 %."""

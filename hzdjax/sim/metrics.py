@@ -7,8 +7,10 @@ Pure jnp on one :class:`~hzdjax.sim.rollout.Rollout` (vmap it over a batch:
 upright, a non-foot geom in contact with the floor, or the origin of a body that carries no
 foot geom within ``body_margin`` of the floor (the sim models' only collisions are the feet's
 pairs, so bodies are checked by their origins). Everything else is measured on what came
-before the fall. Speed and step length are measured over whole steps, between touchdown
-events, leaving out the first ``skip_steps`` (the start transient).
+before the fall, up to the ``n_steps``-th touchdown (the test is to walk ``n_steps``
+steps: what comes after does not count, so a rollout may stop there, see :class:`Settled`).
+Speed and step length are measured over whole steps, between touchdown events, leaving out
+the first ``skip_steps`` (the start transient).
 """
 
 from __future__ import annotations
@@ -30,8 +32,8 @@ class MetricsConfig(NamedTuple):
 
 
 class Metrics(NamedTuple):
-    steps: jnp.ndarray  # touchdowns before the fall (all of them if none)
-    fell: jnp.ndarray  # bool
+    steps: jnp.ndarray  # touchdowns before the fall (at most n_steps)
+    fell: jnp.ndarray  # bool: fell before the n_steps-th touchdown
     fall_time: jnp.ndarray  # s (inf if no fall)
     speed: jnp.ndarray  # mean forward speed of the torso (m/s; nan: too few steps)
     speed_error: jnp.ndarray  # (speed - target) / target
@@ -50,10 +52,11 @@ def tilt(quat: jnp.ndarray) -> jnp.ndarray:
 
 
 def fall_flags(log, height0, cfg: MetricsConfig | None = None) -> jnp.ndarray:
-    """(n_log,) bool: the fall criteria at every sample."""
+    """(..., n_log) bool: the fall criteria at every sample (``height0`` broadcast against
+    (..., n_log))."""
     cfg = cfg or MetricsConfig()
     return (
-        (log.torso_pos[:, 2] < cfg.height_fraction * height0)
+        (log.torso_pos[..., 2] < cfg.height_fraction * height0)
         | (tilt(log.torso_quat) > cfg.max_tilt)
         | log.other_contact
         | (log.min_body_height < cfg.body_margin)
@@ -67,16 +70,19 @@ def metrics(ro, step_length, speed, n_steps: int, height0=None,
     cfg = cfg or MetricsConfig()
     log, ev = ro.log, ro.events
     h0 = log.torso_pos[0, 2] if height0 is None else height0
-    flags = fall_flags(log, h0, cfg)
+    K = ev.t.shape[0]
+    # the n_steps-th touchdown ends the test (inf: not reached, or past the events stored)
+    t_n = jnp.where(jnp.isfinite(ev.t[n_steps]), ev.t[n_steps], jnp.inf) if n_steps < K else jnp.inf
+    flags = fall_flags(log, h0, cfg) & (log.steps < n_steps)
     fell = flags.any()
     i_fall = jnp.argmax(flags)
     t_fall = jnp.where(fell, log.t[i_fall], jnp.inf)
-    before = log.t < t_fall  # samples before the fall
-    steps = jnp.where(fell, log.steps[i_fall], ro.steps)
-    # events 0 .. i1 happened before the fall (event 0 is the start)
+    steps = jnp.where(fell, log.steps[i_fall], jnp.minimum(ro.steps, n_steps))
+    # events 0 .. i1 happened before the fall (event 0 is the start), at most n_steps steps
     valid = jnp.isfinite(ev.t) & (ev.t < t_fall)
-    i1 = jnp.sum(valid) - 1
-    k = jnp.arange(ev.t.shape[0])
+    i1 = jnp.minimum(jnp.sum(valid) - 1, n_steps)
+    k = jnp.arange(K)
+    before = log.t < jnp.minimum(t_fall, t_n)  # samples before the fall or the last step
     i0 = jnp.minimum(cfg.skip_steps, i1)
     dx = ev.torso_pos[i1, 0] - ev.torso_pos[i0, 0]
     v = jnp.where(i1 > i0, dx / (ev.t[i1] - ev.t[i0]), jnp.nan)
@@ -124,3 +130,29 @@ def batch_metrics(ro, step_length, speed, n_steps: int, height0=None,
     per_pert = jax.vmap(one, in_axes=(0, None, None, None))
     return jax.vmap(per_pert)(ro, jnp.broadcast_to(step_length, (G,)),
                               jnp.broadcast_to(speed, (G,)), h0)  # fmt: skip
+
+
+class Settled:
+    """A stopping rule for a rollout run in segments (``BatchRollout``'s ``until``): True
+    once every rollout of the batch is decided, fallen before its ``n_steps``-th touchdown
+    or past it; the metrics then no longer change. Called with each segment's Log
+    (..., n_log) and the touchdown counts (...); the first call fixes the initial torso
+    heights (as :func:`batch_metrics`' default), falls are remembered across segments."""
+
+    def __init__(self, n_steps: int, cfg: MetricsConfig | None = None):
+        self.n_steps, self.cfg = n_steps, cfg
+        self.h0 = self.fallen = None
+        self.done = False  # the last call's answer
+
+    def __call__(self, log, steps) -> bool:
+        z = np.asarray(log.torso_pos[..., 2])
+        if self.h0 is None:
+            self.h0 = z[..., 0]
+            self.fallen = np.zeros(self.h0.shape, bool)
+        # a fall counts only before the n_steps-th touchdown (the sample's own step count)
+        flags = np.asarray(fall_flags(log, self.h0[..., None], self.cfg)) & (
+            np.asarray(log.steps) < self.n_steps
+        )
+        self.fallen |= flags.any(-1)
+        self.done = bool(np.all(self.fallen | (np.asarray(steps) >= self.n_steps)))
+        return self.done

@@ -310,19 +310,20 @@ def pd_step(sx: SimSetup):
     return step
 
 
-def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qvel0,
-                    pert: Perturbation, n_log: int, log_every: int,
-                    scheduled: bool = False, step=None) -> Rollout:  # fmt: skip
-    """One MJX rollout of n_log * log_every physics steps (jit/vmap-able). ``scheduled``:
-    params carry a leading step axis and step k (counted in touchdowns) uses params[k].
-    ``step``: the controller and physics step (default :func:`pd_step`; the whole-body QP:
-    :func:`hzdjax.sim.wbc_walk.make_walk_step`)."""
-    step = pd_step(sx) if step is None else step
+def _start_one(sx: SimSetup, m: mjx.Model, qpos0, qvel0, pert: Perturbation):
+    """A rollout's carry at t = 0: (mjx.Data, ControlState, Events with the start)."""
     d = _init_mjx(sx, m, qpos0, qvel0 + pert.dqvel)
     cs = initial_control_state(qpos0.dtype, qpos0[0])
-    ob0 = sense_mjx(sx, d)
-    ev = _record(_empty_events(qpos0.dtype), 0, jnp.asarray(True), ob0, cs.stance)
+    ev = _record(_empty_events(qpos0.dtype), 0, jnp.asarray(True), sense_mjx(sx, d), cs.stance)
+    return d, cs, ev
+
+
+def _advance_one(sx: SimSetup, m: mjx.Model, params: ControlParams, pert: Perturbation, carry,
+                 n_log: int, log_every: int, scheduled: bool, step):  # fmt: skip
+    """n_log * log_every physics steps from ``carry``: (carry, Log of n_log samples)."""
+    step = pd_step(sx) if step is None else step
     nbody = sx.robot.sim_mj.nbody
+    d, cs, ev = carry
 
     def physics(carry, i):
         d, cs, ev, smp = carry
@@ -335,7 +336,7 @@ def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qv
         return (d, cs, ev, smp), None
 
     pr0 = step_params(params, 0) if scheduled else params
-    shapes = jax.eval_shape(lambda: _sample_shape(sx, pr0, cs, ob0))
+    shapes = jax.eval_shape(lambda: _sample_shape(sx, pr0, cs, sense_mjx(sx, d)))
     smp0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     def block(carry, _):
@@ -343,7 +344,19 @@ def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qv
         (d, cs, ev, smp), _ = jax.lax.scan(physics, (d, cs, ev, smp0), jnp.arange(log_every))
         return (d, cs, ev), smp
 
-    (d, cs, ev), log = jax.lax.scan(block, (d, cs, ev), None, length=n_log)
+    return jax.lax.scan(block, (d, cs, ev), None, length=n_log)
+
+
+def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qvel0,
+                    pert: Perturbation, n_log: int, log_every: int,
+                    scheduled: bool = False, step=None) -> Rollout:  # fmt: skip
+    """One MJX rollout of n_log * log_every physics steps (jit/vmap-able). ``scheduled``:
+    params carry a leading step axis and step k (counted in touchdowns) uses params[k].
+    ``step``: the controller and physics step (default :func:`pd_step`; the whole-body QP:
+    :func:`hzdjax.sim.wbc_walk.make_walk_step`)."""
+    carry = _start_one(sx, m, qpos0, qvel0, pert)
+    (_, cs, ev), log = _advance_one(sx, m, params, pert, carry, n_log, log_every, scheduled,
+                                    step)  # fmt: skip
     return Rollout(log=log, events=ev, steps=cs.steps)
 
 
@@ -352,25 +365,86 @@ def _sample_shape(sx, params, cs, ob) -> Log:
     return _sample(sx, ob, info, cs)
 
 
+class BatchRollout:
+    """A batched MJX rollout, ``f(params, qpos0, qvel0, perts) -> Rollout`` with arrays
+    (n_gaits, n_perts, ...), run as ``segments`` jitted calls of ``blocks`` log samples each
+    (one compiled program, called again on its own carry): long rollouts report progress
+    and can stop at a deadline. See :func:`make_rollout`."""
+
+    def __init__(self, sx: SimSetup, n_log: int, log_every: int, segments: int,
+                 scheduled: bool, step):  # fmt: skip
+        self.sx, self.log_every, self.segments = sx, log_every, segments
+        self.blocks = -(-n_log // segments)  # log samples per segment
+        self.n_log = self.blocks * segments  # the duration rounded up to whole segments
+        self.physics_steps = self.n_log * log_every
+
+        def start(params, qpos0, qvel0, perts):
+            models, axes = batched_model(sx, perts)
+            one = lambda m, q, v, pe: _start_one(sx, m, q, v, pe)
+            over_perts = jax.vmap(one, in_axes=(axes, None, None, 0))
+            return jax.vmap(over_perts, in_axes=(None, 0, 0, None))(models, qpos0, qvel0, perts)
+
+        def advance(params, perts, carry):
+            models, axes = batched_model(sx, perts)
+            one = lambda m, pr, pe, c: _advance_one(sx, m, pr, pe, c, self.blocks, log_every,
+                                                    scheduled, step)  # fmt: skip
+            over_perts = jax.vmap(one, in_axes=(axes, None, 0, 0))
+            return jax.vmap(over_perts, in_axes=(None, 0, None, 0))(models, params, perts, carry)
+
+        self._start, self._advance = jax.jit(start), jax.jit(advance)
+        self._compiled = None
+
+    def compile(self, params, qpos0, qvel0, perts) -> None:
+        """Compile ahead of time for these shapes (later calls with them skip tracing)."""
+        start = self._start.lower(params, qpos0, qvel0, perts).compile()
+        carry = jax.eval_shape(self._start, params, qpos0, qvel0, perts)
+        self._compiled = (start, self._advance.lower(params, perts, carry).compile())
+
+    def __call__(self, params, qpos0, qvel0, perts, progress=None,
+                 deadline: float | None = None, until=None) -> Rollout:  # fmt: skip
+        """``progress(k, segments)`` after each segment (results ready); ``deadline`` (a
+        time.perf_counter() value): stop after the segment that passes it; ``until(log,
+        steps)`` (the segment's Log and the touchdown counts, (n_gaits, n_perts, ...)):
+        stop once it returns True (:class:`hzdjax.sim.metrics.Settled`). A stopped Rollout
+        is shorter: its log has fewer samples (``out.log.t.shape[2]``)."""
+        import time
+
+        start, advance = self._compiled or (self._start, self._advance)
+        carry = start(params, qpos0, qvel0, perts)
+        logs = []
+        for k in range(self.segments):
+            carry, log = advance(params, perts, carry)
+            logs.append(log)
+            if progress is not None or deadline is not None:
+                jax.block_until_ready(log)
+            if progress is not None:
+                progress(k + 1, self.segments)
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+            if until is not None and until(log, carry[1].steps):
+                break
+        _, cs, ev = carry
+        log = logs[0] if len(logs) == 1 else jax.tree.map(
+            lambda *a: jnp.concatenate(a, axis=2), *logs)  # fmt: skip
+        return Rollout(log=log, events=ev, steps=cs.steps)
+
+
 def make_rollout(sx: SimSetup, duration: float, log_dt: float = 0.01, scheduled: bool = False,
-                 step=None):  # fmt: skip
-    """A jitted batched rollout f(params, qpos0, qvel0, perts) -> Rollout with arrays
+                 step=None, segment: float | None = None) -> BatchRollout:  # fmt: skip
+    """A batched rollout f(params, qpos0, qvel0, perts) -> Rollout with arrays
     (n_gaits, n_perts, ...): params/qpos0/qvel0 batched over gaits (axis 0), perturbations
     (batched Perturbation) shared by every gait. ``scheduled``: each gait's params carry a
     step axis after the gait axis (a schedule of gaits, see :func:`step_params`). ``step``:
-    see :func:`rollout_mjx_one`."""
+    see :func:`rollout_mjx_one`. ``segment`` (s): run as jitted calls of about this much
+    simulated time each (the duration then rounded up to whole segments); default one call."""
     log_every = max(1, round(log_dt / sx.timestep))
     n_log = int(np.ceil(duration / (log_every * sx.timestep)))
-
-    def run(params, qpos0, qvel0, perts):
-        models, axes = batched_model(sx, perts)
-        one = lambda m, pr, q, v, pe: rollout_mjx_one(sx, m, pr, q, v, pe, n_log, log_every,
-                                                      scheduled, step)  # fmt: skip
-        over_perts = jax.vmap(one, in_axes=(axes, None, None, None, 0))
-        over_gaits = jax.vmap(over_perts, in_axes=(None, 0, 0, 0, None))
-        return over_gaits(models, params, qpos0, qvel0, perts)
-
-    return jax.jit(run)
+    segments = 1
+    if segment is not None:
+        if not segment > 0:
+            raise ValueError(f"make_rollout: segment must be > 0 s, got {segment!r}")
+        segments = max(1, int(np.ceil(duration / segment)))
+    return BatchRollout(sx, n_log, log_every, min(segments, n_log), scheduled, step)
 
 
 # ---- MuJoCo C -----------------------------------------------------------------------------

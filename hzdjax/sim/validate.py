@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -48,6 +49,7 @@ def output_name(name: str, controller: str) -> str:
 
 HEATMAPS = ("pass_rate", "speed_error")
 DURATION_FACTOR = 1.5  # rollout length per step, in units of T (state-phase steps are longer)
+SEGMENT_S = 3.0  # simulated seconds per jitted rollout call (they stop once all are decided)
 METRIC_COLUMNS = (
     "survived_steps",
     "mean_speed",
@@ -160,14 +162,17 @@ def load_gaits(path: Path, idx) -> list:
 
 def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "state",
              controller: str = "pd", placement_gain=None,
-             placement_integral=None) -> Validation:  # fmt: skip
+             placement_integral=None, progress=None) -> Validation:  # fmt: skip
     """Roll out every converged gait of ``folder``'s library under ``perturbations`` (specs)
     for ``steps`` steps under ``controller`` (pd: the HZD output PD, wbc: the whole-body
     QP); write validation.csv and the heatmaps (atomically; ``_wbc`` before the extension
     for the QP controller). ``placement_gain``: swing-foot placement (s), default
     ``PLACEMENT_DEFAULT[controller]``; ``placement_integral``: its integral action on the
     speed (per step, ``ControlConfig.placement_integral``), default
-    ``INTEGRAL_DEFAULT[controller]``."""
+    ``INTEGRAL_DEFAULT[controller]``. The rollouts run in jitted segments of ``SEGMENT_S``
+    simulated seconds and stop once every one has fallen or walked ``steps`` steps
+    (:class:`hzdjax.sim.metrics.Settled`). ``progress``: called with a line of text after
+    segments."""
     import hzdjax
 
     d = Path(folder)
@@ -197,7 +202,7 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     rows = []
     if len(idx):
         m = _simulate(lib, idx, specs, int(steps), phase, controller, float(placement_gain),
-                      float(placement_integral))  # fmt: skip
+                      float(placement_integral), progress)  # fmt: skip
         for a, i in enumerate(idx):
             t = lib.table[i]
             for b, sp in enumerate(specs):
@@ -260,13 +265,15 @@ def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0,
 
 
 def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
-              placement_gain: float = 0.0, placement_integral: float = 0.0):  # fmt: skip
-    """Metrics (numpy, (n_gaits, n_perts)) of one batched MJX call."""
+              placement_gain: float = 0.0, placement_integral: float = 0.0,
+              progress=None):  # fmt: skip
+    """Metrics (numpy, (n_gaits, n_perts)) of batched MJX calls (``progress``: see
+    :func:`validate`)."""
     import jax
     import jax.numpy as jnp
 
     from hzdjax.sim import rollout as ro
-    from hzdjax.sim.metrics import batch_metrics
+    from hzdjax.sim.metrics import Settled, batch_metrics
 
     robot, _, gaits, sx, params, qpos, qvel = rollout_inputs(lib, idx, phase, placement_gain,
                                                              placement_integral)  # fmt: skip
@@ -278,7 +285,7 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
         from hzdjax.sim.wbc_walk import make_walk_step
 
         step = make_walk_step(make_wbc(robot), sx.ctl)
-    f = ro.make_rollout(sx, duration, step=step)
+    f = ro.make_rollout(sx, duration, step=step, segment=SEGMENT_S)
     n = len(gaits)
     # the QP rollouts hang inside XLA's CPU runtime for batches of 8 or more (jaxlib 0.10.2,
     # 2 cores; hzdjax.sim.stand.make_stand_rollout): on a CPU, chunks of CPU_BATCH gaits
@@ -286,13 +293,26 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
     outs = []
     for i in range(0, n, k):
         sel = np.minimum(np.arange(i, i + k), n - 1)  # the last chunk padded: one compile
-        o = f(jax.tree.map(lambda a, sel=sel: a[sel], params), qpos[sel], qvel[sel], perts)
         keep = min(k, n - i)
-        outs.append(jax.tree.map(lambda a, keep=keep: a[:keep], o))
-    out = jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
-    t = lib.table[idx]
-    m = batch_metrics(out, jnp.asarray(t["step_length"]), jnp.asarray(t["speed"]), steps)
-    return jax.tree.map(np.asarray, m)
+        report = None
+        if progress is not None:
+            t0 = time.perf_counter()
+            every = max(1, f.segments // 5)
+
+            def report(j, n_seg, i=i, keep=keep, t0=t0, every=every):
+                if j % every == 0 or j == n_seg:
+                    sim = j * f.blocks * f.log_every * sx.timestep
+                    progress(f"gaits {i + 1}-{i + keep} of {n} x {len(specs)}: {sim:.0f} of "
+                             f"{f.physics_steps * sx.timestep:.0f} s simulated, "
+                             f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
+
+        o = f(jax.tree.map(lambda a, sel=sel: a[sel], params), qpos[sel], qvel[sel], perts,
+              progress=report, until=Settled(steps))  # fmt: skip
+        o = jax.tree.map(lambda a, keep=keep: a[:keep], o)
+        t = lib.table[idx[i : i + keep]]  # chunks may stop at different lengths: metrics each
+        mc = batch_metrics(o, jnp.asarray(t["step_length"]), jnp.asarray(t["speed"]), steps)
+        outs.append(jax.tree.map(np.asarray, mc))
+    return jax.tree.map(lambda *a: np.concatenate(a), *outs)
 
 
 def _csv(axes, rows) -> str:
