@@ -60,6 +60,7 @@ PUSH_START, PUSH_DURATION = 0.5, 0.2  # s
 DIRECTIONS = {"sagittal +x": (1.0, 0.0), "sagittal -x": (-1.0, 0.0), "lateral +y": (0.0, 1.0),
               "lateral -y": (0.0, -1.0)}  # fmt: skip
 TIMING_STEPS = 100
+QP_RESIDUALS = ("eq", "ineq", "dual", "compl")  # StandLog.qp_residual
 
 
 def _load() -> float:
@@ -132,11 +133,16 @@ def timing(wbc, st, batch: int) -> dict:
     runs = []
     for _ in range(3):
         t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
+        out = jax.block_until_ready(f(*args))
         runs.append(time.perf_counter() - t0)
     per_step = statistics.median(runs) / TIMING_STEPS
+    res = np.asarray(out.log.qp_residual).reshape(-1, 4).max(0)  # worst over robots and steps
     return {"batch": batch, "compile_s": compile_s, "ms_per_batch_step": 1e3 * per_step,
-            "us_per_robot_step": 1e6 * per_step / batch, "runs_s": runs}  # fmt: skip
+            "us_per_robot_step": 1e6 * per_step / batch, "runs_s": runs,
+            "qp_max_iterations": int(np.asarray(out.log.qp_iterations).max()),
+            "qp_unsolved_steps": int(np.asarray(out.log.qp_unsolved).sum()),
+            "qp_residual_max": {k: float(res[i]) for i, k in enumerate(QP_RESIDUALS)},
+            "fell": int(np.asarray(out.fell).sum())}  # fmt: skip
 
 
 def _meta() -> dict:
@@ -210,12 +216,15 @@ def main(argv=None) -> None:
             print(f"| {n} | {r['survived_N'][n]:.0f} | {r['fell_N'][n]:.0f} |")
     if "timing" in parts:
         res["timing"] = [timing(wbc, st, int(b)) for b in a.batch.split(",")]
-        print("| batch | compile s | ms / batch step | us / robot step |\n|---:|---:|---:|---:|")
+        print("| batch | compile s | ms / batch step | us / robot step | QP iterations (max) | "
+              "unsolved | residuals eq / ineq / dual / compl (max) |\n"
+              "|---:|---:|---:|---:|---:|---:|---|")  # fmt: skip
         for t in res["timing"]:
-            print(
-                f"| {t['batch']} | {t['compile_s']:.1f} | {t['ms_per_batch_step']:.2f} | "
-                f"{t['us_per_robot_step']:.0f} |"
-            )
+            r = t["qp_residual_max"]
+            print(f"| {t['batch']} | {t['compile_s']:.1f} | {t['ms_per_batch_step']:.2f} | "
+                  f"{t['us_per_robot_step']:.1f} | {t['qp_max_iterations']} | "
+                  f"{t['qp_unsolved_steps']} | {r['eq']:.1e} / {r['ineq']:.1e} / "
+                  f"{r['dual']:.1e} / {r['compl']:.1e} |")  # fmt: skip
     res["load_after"] = _load()
     out = a.out or REPO / "benchmarks" / "results" / f"bench_wbc-{jax.devices()[0].platform}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
