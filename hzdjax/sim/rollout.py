@@ -20,6 +20,7 @@ approximations (invweight) stay those of the nominal model, as usual for such sw
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import NamedTuple
 
 import jax
@@ -407,8 +408,6 @@ class BatchRollout:
         steps)`` (the segment's Log and the touchdown counts, (n_gaits, n_perts, ...)):
         stop once it returns True (:class:`hzdjax.sim.metrics.Settled`). A stopped Rollout
         is shorter: its log has fewer samples (``out.log.t.shape[2]``)."""
-        import time
-
         start, advance = self._compiled or (self._start, self._advance)
         carry = start(params, qpos0, qvel0, perts)
         logs = []
