@@ -144,10 +144,10 @@ def _c_worker(job):
     ctl = jax.jit(jax.vmap(lambda p, cs, s: control(sx.ctl, p, cs, s)))
     m = robot.sim_mj
     datas = []
-    for k in np.repeat(mine, copies):
+    for n, k in enumerate(np.repeat(mine, copies)):  # gait k's copies side by side
         d = mujoco.MjData(m)
         d.qpos[:] = np.asarray(qpos[k])
-        d.qvel[:] = np.asarray(qvel[k]) + dqs[len(datas) % copies]
+        d.qvel[:] = np.asarray(qvel[k]) + dqs[n % copies]
         mujoco.mj_forward(m, d)
         datas.append(d)
     cs = jax.tree.map(lambda *a: jnp.stack(a),

@@ -145,9 +145,8 @@ class Settled:
         self.done = False  # the last call's answer
 
     def __call__(self, log, steps) -> bool:
-        z = np.asarray(log.torso_pos[..., 2])
-        if self.h0 is None:
-            self.h0 = z[..., 0]
+        if self.h0 is None:  # the first segment's first sample
+            self.h0 = np.asarray(log.torso_pos[..., 0, 2])
             self.fallen = np.zeros(self.h0.shape, bool)
         # a fall counts only before the n_steps-th touchdown (the sample's own step count)
         flags = np.asarray(fall_flags(log, self.h0[..., None], self.cfg)) & (
