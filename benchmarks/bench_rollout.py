@@ -196,17 +196,6 @@ def run_c(lib_dir, phase, take_all, max_gaits, procs, n_phys, budget=None, copie
     }  # fmt: skip
 
 
-def failure_reason(m, i, steps) -> str:
-    if m.passed[i]:
-        return ""
-    if m.fell[i] and m.steps[i] < steps:
-        return f"fell after {int(m.steps[i])} steps at t = {float(m.fall_time[i]):.2f} s"
-    if m.steps[i] < steps:
-        return f"only {int(m.steps[i])} touchdowns in the rollout"
-    e = float(m.speed_error[i])
-    return f"speed {'low' if e < 0 else 'high'} by {abs(e):.0%}"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("library", help="a sweep folder with library.h5")
@@ -257,6 +246,7 @@ def main(argv=None) -> int:
     import jax
 
     import hzdjax
+    from hzdjax.sim.metrics import failure_reason
     from hzdjax.sim.validate import DURATION_FACTOR
 
     hzdjax.enable_compilation_cache()

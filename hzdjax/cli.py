@@ -117,7 +117,7 @@ def _distributed() -> None:
 
 
 def _cmd_validate(args) -> int:
-    from hzdjax.sim.validate import validate
+    from hzdjax.sim.validate import failure_summary, validate
 
     perts = args.perturb or ["none"]
     v = validate(args.dir, steps=args.steps, perturbations=perts, phase=args.phase,
@@ -136,6 +136,8 @@ def _cmd_validate(args) -> int:
         pr = f"{100 * k / len(rs):.1f} %" if rs else "n/a"
         print(f"{p.strip():<32}{len(rs):>6}{k:>8}{pr:>11}")
     print(f"{'all':<32}{len(v.rows):>6}{n_pass:>8}{rate:>11}")
+    if why := failure_summary(v.rows):
+        print(f"failures: {why}")
     print("wrote " + ", ".join(str(f) for f in v.files))
     return 0
 

@@ -534,4 +534,10 @@ def _validation_line(path: Path, controller: str = "pd") -> str:
         return f"{path.name}: {len(rows)} rows (no passed column)"
     n = sum(str(r[col]).strip().lower() in ("1", "true", "yes", "pass", "passed") for r in rows)
     rate = n / len(rows) if rows else float("nan")
-    return f"validation ({controller}): {n} of {len(rows)} rows passed ({100 * rate:.1f} %)"
+    line = f"validation ({controller}): {n} of {len(rows)} rows passed ({100 * rate:.1f} %)"
+    if rows and "failure" in rows[0]:
+        from hzdjax.sim.validate import failure_summary
+
+        if why := failure_summary(rows):
+            line += f"; failures: {why}"
+    return line

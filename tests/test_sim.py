@@ -226,6 +226,17 @@ def test_push_fells_it(batch):
     assert 1.2 < m.fall_time[PUSH] < DURATION
     assert m.steps[PUSH] < N_STEPS
     assert m.steps[PUSH] >= 2  # it walked until the push
+    # the cause: the first criterion true at the fall's sample, recomputed from the log
+    log = jax.tree.map(lambda a: jnp.asarray(a)[0, PUSH], out.log)
+    crit = np.asarray(mt.fall_criteria(log, log.torso_pos[0, 2]))
+    i = int(np.argmax(np.asarray(log.t) >= m.fall_time[PUSH]))
+    assert crit[i].any() and not crit[:i].any()
+    assert m.fall_cause[PUSH] == 1 + int(np.argmax(crit[i]))
+    assert m.fall_cause[NOMINAL] == 0
+    why = mt.failure_reason(m, PUSH, N_STEPS)
+    assert why.startswith(f"fell after {int(m.steps[PUSH])} steps")
+    assert why.endswith(f"({mt.FALL_CAUSES[int(m.fall_cause[PUSH]) - 1]})")
+    assert mt.failure_reason(m, NOMINAL, N_STEPS) == ""
 
 
 @pytest.mark.parametrize("fallback", [1.0, 1.5])

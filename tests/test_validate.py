@@ -35,7 +35,9 @@ COLUMNS = [
     "rms_tracking",
     "saturated_fraction",
     "slip",
+    "fall_time",
     "passed",
+    "failure",
 ]
 
 
@@ -83,6 +85,9 @@ def test_unperturbed_walks_push_falls(validated):
     assert abs(float(none["speed_error"])) <= 0.1
     assert int(push["survived_steps"]) < int(none["survived_steps"])
     assert push["passed"] == "False"
+    assert none["failure"] == "" and none["fall_time"] == "inf"
+    assert push["failure"].startswith(f"fell after {push['survived_steps']} steps at t = ")
+    assert float(push["fall_time"]) > 1.2  # after the push at 1.2 s
 
 
 @pytest.mark.slow
@@ -91,6 +96,22 @@ def test_info_shows_pass_rate(library, validated, capsys):
     out = capsys.readouterr().out
     assert "validation.csv" in out
     assert "validation (pd): 1 of 2" in out and "50.0 %" in out
+    assert "failures: 1 fell (" in out
+
+
+def test_failure_summary_counts_kinds():
+    from hzdjax.sim.validate import failure_kind, failure_summary
+
+    rows = [{"failure": t} for t in (
+        "", "fell after 3 steps at t = 2.10 s (torso tilted)", "speed low by 12%",
+        "fell after 5 steps at t = 3.00 s (torso tilted)", "only 7 touchdowns in the rollout",
+        "fell after 1 steps at t = 0.80 s (non-foot contact)", "speed high by 30%",
+    )]  # fmt: skip
+    assert failure_kind(rows[1]["failure"]) == "fell (torso tilted)"
+    assert failure_kind("") == ""
+    assert failure_summary(rows) == ("2 fell (torso tilted), 1 speed low, 1 too few touchdowns, "
+                                     "1 fell (non-foot contact), 1 speed high")  # fmt: skip
+    assert failure_summary(rows[:1]) == ""
 
 
 @pytest.mark.parametrize(

@@ -31,10 +31,15 @@ class MetricsConfig(NamedTuple):
     skip_steps: int = 1
 
 
+# the fall criteria, in the order of fall_criteria's last axis (Metrics.fall_cause - 1)
+FALL_CAUSES = ("torso low", "torso tilted", "non-foot contact", "body near the floor")
+
+
 class Metrics(NamedTuple):
     steps: jnp.ndarray  # touchdowns before the fall (at most n_steps)
     fell: jnp.ndarray  # bool: fell before the n_steps-th touchdown
     fall_time: jnp.ndarray  # s (inf if no fall)
+    fall_cause: jnp.ndarray  # int: 0 no fall, else 1 + the first criterion that fired
     speed: jnp.ndarray  # mean forward speed of the torso (m/s; nan: too few steps)
     speed_error: jnp.ndarray  # (speed - target) / target
     step_length: jnp.ndarray  # mean (m)
@@ -51,16 +56,24 @@ def tilt(quat: jnp.ndarray) -> jnp.ndarray:
     return jnp.arccos(jnp.clip(c, -1.0, 1.0))
 
 
-def fall_flags(log, height0, cfg: MetricsConfig | None = None) -> jnp.ndarray:
-    """(..., n_log) bool: the fall criteria at every sample (``height0`` broadcast against
-    (..., n_log))."""
+def fall_criteria(log, height0, cfg: MetricsConfig | None = None) -> jnp.ndarray:
+    """(..., n_log, 4) bool: each fall criterion (:data:`FALL_CAUSES`) at every sample
+    (``height0`` broadcast against (..., n_log))."""
     cfg = cfg or MetricsConfig()
-    return (
-        (log.torso_pos[..., 2] < cfg.height_fraction * height0)
-        | (tilt(log.torso_quat) > cfg.max_tilt)
-        | log.other_contact
-        | (log.min_body_height < cfg.body_margin)
+    return jnp.stack(
+        [
+            log.torso_pos[..., 2] < cfg.height_fraction * height0,
+            tilt(log.torso_quat) > cfg.max_tilt,
+            jnp.asarray(log.other_contact, bool),
+            log.min_body_height < cfg.body_margin,
+        ],
+        -1,
     )
+
+
+def fall_flags(log, height0, cfg: MetricsConfig | None = None) -> jnp.ndarray:
+    """(..., n_log) bool: any fall criterion at every sample."""
+    return fall_criteria(log, height0, cfg).any(-1)
 
 
 def metrics(ro, step_length, speed, n_steps: int, height0=None,
@@ -73,9 +86,11 @@ def metrics(ro, step_length, speed, n_steps: int, height0=None,
     K = ev.t.shape[0]
     # the n_steps-th touchdown ends the test (inf: not reached, or past the events stored)
     t_n = jnp.where(jnp.isfinite(ev.t[n_steps]), ev.t[n_steps], jnp.inf) if n_steps < K else jnp.inf
-    flags = fall_flags(log, h0, cfg) & (log.steps < n_steps)
+    crit = fall_criteria(log, h0, cfg) & (log.steps < n_steps)[:, None]
+    flags = crit.any(-1)
     fell = flags.any()
     i_fall = jnp.argmax(flags)
+    cause = jnp.where(fell, jnp.argmax(crit[i_fall]) + 1, 0)
     t_fall = jnp.where(fell, log.t[i_fall], jnp.inf)
     steps = jnp.where(fell, log.steps[i_fall], jnp.minimum(ro.steps, n_steps))
     # events 0 .. i1 happened before the fall (event 0 is the start), at most n_steps steps
@@ -103,11 +118,27 @@ def metrics(ro, step_length, speed, n_steps: int, height0=None,
     sat = jnp.sum(before & log.saturated.any(-1)) / n_before
     speed_err = (v - speed) / speed
     return Metrics(
-        steps=steps, fell=fell, fall_time=t_fall, speed=v, speed_error=speed_err,
-        step_length=L, step_length_error=(L - step_length) / step_length, tracking_rms=rms,
-        saturation=sat, slip=slip,
+        steps=steps, fell=fell, fall_time=t_fall, fall_cause=cause, speed=v,
+        speed_error=speed_err, step_length=L, step_length_error=(L - step_length) / step_length,
+        tracking_rms=rms, saturation=sat, slip=slip,
         passed=(steps >= n_steps) & (jnp.abs(speed_err) <= cfg.speed_tol),
     )  # fmt: skip
+
+
+def failure_reason(m: Metrics, i, n_steps: int) -> str:
+    """Why rollout ``i`` (an index into host-side metrics ``m``) did not pass ("" if it
+    did): the fall (after how many steps, when, which criterion), too few touchdowns, or the
+    speed off its target."""
+    if m.passed[i]:
+        return ""
+    if m.fell[i] and m.steps[i] < n_steps:
+        cause = int(m.fall_cause[i])
+        why = f" ({FALL_CAUSES[cause - 1]})" if cause > 0 else ""
+        return f"fell after {int(m.steps[i])} steps at t = {float(m.fall_time[i]):.2f} s{why}"
+    if m.steps[i] < n_steps:
+        return f"only {int(m.steps[i])} touchdowns in the rollout"
+    e = float(m.speed_error[i])
+    return f"speed {'low' if e < 0 else 'high'} by {abs(e):.0%}"
 
 
 def _masked_mean(x, mask):

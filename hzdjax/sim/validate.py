@@ -58,7 +58,9 @@ METRIC_COLUMNS = (
     "rms_tracking",
     "saturated_fraction",
     "slip",
+    "fall_time",
     "passed",
+    "failure",
 )
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _PUSH = re.compile(rf"push:({_NUM}),({_NUM}),({_NUM})@({_NUM}):({_NUM})")
@@ -195,6 +197,7 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     if not d.is_dir():
         raise HzdError(d, "validate", "not a folder" if d.exists() else "folder not found")
     from hzdjax.library import GaitLibrary
+    from hzdjax.sim.metrics import failure_reason
 
     hzdjax.enable_compilation_cache()
     lib = GaitLibrary.load(d)
@@ -216,7 +219,9 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
                     "rms_tracking": float(m.tracking_rms[a, b]),
                     "saturated_fraction": float(m.saturation[a, b]),
                     "slip": float(m.slip[a, b]),
+                    "fall_time": float(m.fall_time[a, b]),
                     "passed": bool(m.passed[a, b]),
+                    "failure": failure_reason(m, (a, b), int(steps)),
                 }
                 rows.append(row)
     from hzdjax.sweep.runner import write_atomic
@@ -313,6 +318,29 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
         mc = batch_metrics(o, jnp.asarray(t["step_length"]), jnp.asarray(t["speed"]), steps)
         outs.append(jax.tree.map(np.asarray, mc))
     return jax.tree.map(lambda *a: np.concatenate(a), *outs)
+
+
+def failure_kind(text: str) -> str:
+    """A failure's kind, from a row's ``failure`` text: "fell (CAUSE)", "too few
+    touchdowns", "speed low", "speed high" ("" for a pass)."""
+    if not text:
+        return ""
+    if text.startswith("fell"):
+        return "fell" + (f" ({text.rsplit('(', 1)[1]}" if text.endswith(")") else "")
+    if text.startswith("only"):
+        return "too few touchdowns"
+    return " ".join(text.split()[:2])
+
+
+def failure_summary(rows) -> str:
+    """Counts of the failed rows by kind, e.g. "3 fell (torso tilted), 1 speed low" (most frequent
+    first); "" when every row passed."""
+    counts: dict = {}
+    for r in rows:
+        k = failure_kind(str(r.get("failure", "")))
+        if k:
+            counts[k] = counts.get(k, 0) + 1
+    return ", ".join(f"{n} {k}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def _csv(axes, rows) -> str:
