@@ -14,7 +14,7 @@ from hzdjax.errors import ConfigError
 from hzdjax.sim.validate import VALIDATION, parse_perturbation, validate
 
 INTERVALS = 10  # as tests/test_sweep.py and the quickstart: shared compiled programs
-STEPS = 4
+STEPS = 6  # the push at 1.2 s fells the walker before its 6th touchdown
 PUSH = "push:150,0,0@1.2:0.2"  # test_sim: a 150 N, 0.2 s push at 1.2 s fells the walker
 CFG = {
     "robot": "fivelink",
