@@ -335,12 +335,11 @@ def failure_kind(text: str) -> str:
 def failure_summary(rows) -> str:
     """Counts of the failed rows by kind, e.g. "3 fell (torso tilted), 1 speed low" (most frequent
     first); "" when every row passed."""
-    counts: dict = {}
-    for r in rows:
-        k = failure_kind(str(r.get("failure", "")))
-        if k:
-            counts[k] = counts.get(k, 0) + 1
-    return ", ".join(f"{n} {k}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
+    from collections import Counter
+
+    kinds = Counter(failure_kind(str(r.get("failure", ""))) for r in rows)
+    kinds.pop("", None)  # the passes
+    return ", ".join(f"{n} {k}" for k, n in kinds.most_common())
 
 
 def _csv(axes, rows) -> str:
