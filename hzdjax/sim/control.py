@@ -335,8 +335,12 @@ def _phase(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
     span = p.theta_minus - p.theta_plus
     theta = s.qpos[0] - jnp.where(st.stance == LEFT, s.foot_x[0], s.foot_x[1])
     raw = (theta - p.theta_plus) / span
-    inside = (raw >= 0.0) & (raw <= 1.0)
-    return jnp.clip(raw, 0.0, 1.0), jnp.where(inside, s.qvel[0] / span, 0.0)
+    # before the start (the hip behind theta+ after a touchdown, or by rounding at t = 0)
+    # the reference is held at tau = 0 but keeps the gait's starting rate: a zero rate there
+    # asked the outputs to stop at the step's fastest moment (a D-term kick of ~130 Nm on the
+    # five-link walker when the start's phase came out -1e-17 instead of 0); past the end
+    # (a late touchdown) the reference stops
+    return jnp.clip(raw, 0.0, 1.0), jnp.where(raw <= 1.0, s.qvel[0] / span, 0.0)
 
 
 def references(ctl: Controller, p: ControlParams, stance, tau, dtau, offset=0.0, d_offset=0.0):
