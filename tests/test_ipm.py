@@ -165,28 +165,37 @@ def test_grid_5x5_matches_ipopt(prob):
 @pytest.mark.slow
 def test_digit_grid_3x3_matches_ipopt(digit):
     """The 3 x 3 Digit grid (step 0.15-0.45 m x speed 0.3-1.0 m/s, the corners and middles
-    of the GPU benchmark's 11 x 11 grid), default NLP, from the generic guess, in one batch,
-    against IPOPT from the same guesses: status agrees on >= 98 % of the points, violation
-    <= 1e-6. Digit's NLP is not convex and the two solvers' paths from the generic guess can
-    end in different local optima (on the H100 run ours were 20-80 % lower on the 6 points
-    the IPOPT pool finished), so the objective is checked where the reference says it is
-    optimal: IPOPT started at each of our solutions converges there again, its objective
-    within 1e-6 of ours (over an hour on a 2-core CPU: IPOPT takes ~4-5 min a Digit gait)."""
-    from hzdjax.solver.ipopt import WARM_START, IpoptOptions
+    of the GPU benchmark's 11 x 11 grid), default NLP (objective scaled by the cost's
+    OBJECTIVE_SCALE in both solvers), from the generic guess, ours in one batch, IPOPT from
+    the same guesses: status agrees on >= 98 % of the points, violation <= 1e-6, objective
+    within 1e-6 relative where both converge. IPOPT started at each of our solutions
+    converges there again (a check that ours is a local optimum by the reference's own
+    test). One line a point as it is done, with -s (about 15 min on a 2-core CPU, half of
+    it compilation)."""
+    from hzdjax.collocation import generic_guess_batch
+    from hzdjax.solver.ipopt import WARM_START, IpoptOptions, IpoptSolver
 
     prob = GaitProblem(digit, GaitConfig(n_intervals=10))
-    pts, P, ours, ref_solver, ref = _grid_against_ipopt(
-        prob, np.linspace(0.15, 0.45, 3), np.linspace(0.3, 1.0, 3), 500
-    )
+    pts = [(a, b) for a in np.linspace(0.15, 0.45, 3) for b in np.linspace(0.3, 1.0, 3)]
+    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
+    Z0 = generic_guess_batch(prob, P)
+    ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=500)).solve_batch(Z0, P)
+    ref_solver = IpoptSolver(prob.nlp, P[0])
     warm = IpoptOptions(extra=WARM_START)
-    back = [ref_solver.solve(o.z, p, warm) for o, p in zip(ours, P, strict=True)]
-    for (a, b), o, r, w in zip(pts, ours, ref, back, strict=True):  # the record, with -s
+    rows = []
+    for (a, b), o, z0, p in zip(pts, ours, Z0, P, strict=True):
+        r, w = ref_solver.solve(z0, p), ref_solver.solve(o.z, p, warm)
         print(f"{a:.3f} m {b:.3f} m/s: ours {o.status.word} {o.iterations} it "
-              f"J {o.objective:.9g} viol {o.max_violation:.1e} | IPOPT {r.status.word} "
-              f"{r.iterations} it J {r.objective:.9g} viol {r.max_violation:.1e} | IPOPT "
-              f"from ours {w.status.word} {w.iterations} it J {w.objective:.9g}")  # fmt: skip
-    for o, r, w in zip(ours, ref, back, strict=True):
+              f"J {o.objective:.10g} viol {o.max_violation:.1e} | IPOPT {r.status.word} "
+              f"{r.iterations} it J {r.objective:.10g} viol {r.max_violation:.1e} "
+              f"{r.solve_time:.0f} s | IPOPT from ours {w.status.word} {w.iterations} it "
+              f"J {w.objective:.10g}", flush=True)  # fmt: skip
+        rows.append((o, r, w))
+    assert np.mean([o.status == r.status for o, r, _ in rows]) >= 0.98
+    for o, r, w in rows:
         if o.status == r.status == Status.CONVERGED:
             assert o.max_violation <= 1e-6 and r.max_violation <= 1e-6
+            assert abs(o.objective - r.objective) <= OBJ_RTOL * abs(r.objective)
+        if o.status == Status.CONVERGED:
             assert w.status == Status.CONVERGED, w.message
             assert abs(w.objective - o.objective) <= OBJ_RTOL * abs(o.objective)

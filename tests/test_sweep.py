@@ -126,6 +126,7 @@ BAD = {
     "unknown_scheme": (_cfg(collocation__scheme="euler"), "collocation.scheme"),
     "unknown_backend": (_cfg(solver__backend="cuda"), "solver.backend"),
     "polish_not_bool": (_cfg(solver__polish="maybe"), "solver.polish"),
+    "objective_scale_zero": (_cfg(solver__objective_scale=0.0), "solver.objective_scale"),
     "hessian_chunk_negative": (_cfg(collocation__hessian_chunk=-1), "collocation.hessian_chunk"),
     "unknown_warm_start": (_cfg(warm_start="magic"), "warm_start.mode"),
     "bad_seed": (_cfg(warm_start={"mode": "continuation", "seed": [5, 0]}), "warm_start.seed"),

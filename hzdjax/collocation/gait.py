@@ -61,6 +61,13 @@ from hzdjax.robot import Robot
 
 INF = np.inf
 TARGETS = ("step_length", "speed", "step_width", "clearance")
+# The factor the solvers multiply the objective by (StageNLP.objective_scale), per cost. The
+# torque cost of a Digit gait is ~1e-2 ((Nm / mg)^2 s) and its reduced Hessian at the optimum
+# has eigenvalues 4e-11 .. 8e-5 (0.3 m, 0.65 m/s): below IPOPT's first regularisation
+# (1e-4), which it then needed at every iteration and crawled (1,000 iterations, 940 s, not
+# converged, 43 % above the optimum); scaled by 1e3 it converged in 36 iterations (26 s) to
+# our solver's optimum.
+OBJECTIVE_SCALE = {"torque": 1e3, "cot": 1e2}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +89,9 @@ class GaitConfig:
     # knob with the same values: Digit's 21 node Hessians need 371 MB of working memory at
     # once, 48 MB in chunks of 12 (XLA CPU buffer assignment), and ran no slower on the CPU
     hessian_chunk: int = 16
+    # the solvers' internal objective factor (None: OBJECTIVE_SCALE of the cost); reported
+    # costs are unscaled
+    objective_scale: float | None = None
 
     def __post_init__(self):
         if self.scheme not in ("hermite_simpson", "trapezoidal"):
@@ -98,6 +108,8 @@ class GaitConfig:
             )
         if not self.loop_omega > 0:
             raise ConfigError(None, "loop_omega", f"must be > 0 (1/s), got {self.loop_omega}")
+        if self.objective_scale is not None and not self.objective_scale > 0:
+            raise ConfigError(None, "objective_scale", f"must be > 0, got {self.objective_scale}")
 
 
 class Layout(NamedTuple):
@@ -511,6 +523,8 @@ class GaitProblem:
             link_g=link_g, stage_fn=self._stage_fn, bnd_fn=self._bnd_fn, stage_data=d,
             blocks_fn=self._blocks,
             cl_s=cl, cu_s=cu, cl_b=cl_b, cu_b=cu_b, xl=xl, xu=xu, gl=gl, gu=gu,
+            objective_scale=float(self.config.objective_scale
+                                  or OBJECTIVE_SCALE[self.config.cost]),
         )  # fmt: skip
 
     def _node_bounds(self):

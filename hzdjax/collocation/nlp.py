@@ -53,6 +53,11 @@ class StageNLP:
     # optional structure-aware derivatives, same result as the default (jax on stage_fn
     # and bnd_fn): blocks_fn(nlp, z, y, sigma, p, hessian) -> StageBlocks
     blocks_fn: Callable | None = None
+    # the factor the solvers multiply the objective by internally (IPOPT's
+    # obj_scaling_factor; reported objectives are unscaled): the problem's own statement of
+    # its cost's size, so that the reduced Hessian is not lost under the solvers'
+    # regularisation (see GaitProblem's OBJECTIVE_SCALE)
+    objective_scale: float = 1.0
 
     @property
     def ncs(self) -> int:

@@ -12,7 +12,8 @@ reach the same local solutions from the same start:
   Hessian has positive curvature along its tangential component, else dw grows;
 - fraction-to-boundary rule, a filter line search on (infeasibility, barrier objective)
   with the switching condition and Armijo rule;
-- gradient-based scaling of the objective and the constraint rows at the start point;
+- gradient-based scaling of the objective and the constraint rows at the start point,
+  times the NLP's ``objective_scale`` for the objective (IPOPT's ``obj_scaling_factor``);
 - exact Lagrangian Hessian from JAX; float64.
 
 Contract (optimistix style): an immutable :class:`IpmOptions`, ``init`` / ``step`` /
@@ -63,6 +64,7 @@ class IpmOptions:
     bound_push: float = 1e-2
     bound_frac: float = 1e-2
     max_gradient: float = 100.0  # gradient-based scaling target
+    obj_scale: float | None = None  # objective factor on top (None: nlp.objective_scale)
     delta_c: float = 1e-10  # regularisation of equality rows
     delta_w0: float = 1e-4
     delta_w_max: float = 1e40
@@ -205,6 +207,7 @@ def _start_scaling(nlp: StageNLP, P: Problem, st: IpmState, blk: StageBlocks,
     sr = jnp.minimum(1.0, o.max_gradient / jnp.maximum(row_max, 1e-300))
     sr = _where(P.free, 0.0, sr)
     sf = jnp.minimum(1.0, o.max_gradient / jnp.maximum(jnp.abs(grad).max(), 1e-300))
+    sf = sf * (nlp.objective_scale if o.obj_scale is None else o.obj_scale)  # IPOPT's way
     f, c = st.f * sf, st.c * sr
     Ps = _scale_rows(P, sr)
     s = _push(c, Ps.sl, Ps.su, Ps.hsl, Ps.hsu, o.bound_push, o.bound_frac)

@@ -38,6 +38,7 @@ class IpoptOptions:
     print_level: int = 0
     linear_solver: str = "mumps"
     hessian: str = "exact"  # or "limited-memory"
+    obj_scale: float | None = None  # obj_scaling_factor (None: nlp.objective_scale)
     extra: tuple = ()  # (name, value) pairs passed through
 
 
@@ -116,7 +117,10 @@ class IpoptSolver:
         for k, v in (("tol", o.tol), ("constr_viol_tol", o.constr_viol_tol),
                      ("max_iter", o.max_iter), ("acceptable_tol", o.acceptable_tol),
                      ("print_level", o.print_level), ("linear_solver", o.linear_solver),
-                     ("hessian_approximation", o.hessian), ("sb", "yes"), *o.extra):  # fmt: skip
+                     ("hessian_approximation", o.hessian), ("sb", "yes"),
+                     ("obj_scaling_factor", float(self.nlp.objective_scale
+                                                  if o.obj_scale is None else o.obj_scale)),
+                     *o.extra):  # fmt: skip
             prob.add_option(k, v)
         t0 = time.perf_counter()
         z, info = prob.solve(np.asarray(z0, dtype=float))

@@ -118,6 +118,9 @@ class Solver(_Model):
     backend: Literal["jax", "ipopt"] = "jax"
     tol: StrictFloat = Field(1e-8, gt=0)
     max_iter: StrictInt = Field(500, ge=1)
+    # the objective factor both backends apply internally (IPOPT's obj_scaling_factor);
+    # default: the cost's (hzdjax.collocation.gait.OBJECTIVE_SCALE), written when resolved
+    objective_scale: StrictFloat | None = Field(None, gt=0)
     polish: StrictBool = True  # jax: feasibility-only steps once optimal to tol (solver/ipm.py)
 
 
@@ -374,7 +377,8 @@ def make_grid(cfg: SweepConfig) -> Grid:
 
 def resolve_config(cfg: SweepConfig, defaults: dict) -> SweepConfig:
     """``cfg`` with every default filled: the fixed targets not on the grid (``defaults``:
-    target -> value), the friction coefficient (``defaults['friction']``), the continuation
+    target -> value), the friction coefficient (``defaults['friction']``), the solver's
+    objective scale (``defaults['objective_scale']``), the continuation
     seed (the grid centre) and the output folder (absolute)."""
     d = cfg.dump()
     for t in TARGETS:
@@ -382,6 +386,8 @@ def resolve_config(cfg: SweepConfig, defaults: dict) -> SweepConfig:
             d["targets"][t] = float(defaults[t])
     if d["friction"] is None:
         d["friction"] = float(defaults["friction"])
+    if d["solver"].get("objective_scale") is None and "objective_scale" in defaults:
+        d["solver"]["objective_scale"] = float(defaults["objective_scale"])
     if d["warm_start"]["mode"] == "continuation" and "seed" not in d["warm_start"]:
         d["warm_start"]["seed"] = [(len(a.points()) - 1) // 2 for a in cfg.grid.values()]
     out = Path(cfg.output) if cfg.output else Path("runs") / cfg.file.stem

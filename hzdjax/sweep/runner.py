@@ -131,6 +131,7 @@ def prepare(cfg: SweepConfig) -> Setup:
     """Robot, gait problem, resolved config, grid and plan (nothing written)."""
     import hzdjax
     from hzdjax.collocation import GaitConfig, GaitProblem
+    from hzdjax.collocation.gait import OBJECTIVE_SCALE
     from hzdjax.robot import resolve
 
     path = str(resolve(cfg.robot).resolve())
@@ -146,10 +147,12 @@ def prepare(cfg: SweepConfig) -> Setup:
         cost=cfg.cost,
         mu=cfg.friction or robot.friction,
         torque_scale=cfg.limits.torque_scale,
+        objective_scale=cfg.solver.objective_scale or OBJECTIVE_SCALE[cfg.cost],
     )
     problem = _memo(_PROBLEMS, (path, gc), lambda: GaitProblem(robot, gc))
     p = np.asarray(problem.targets(1.0, 1.0))
-    defaults = {"step_width": problem.nominal_step_width, "clearance": p[3], "friction": gc.mu}
+    defaults = {"step_width": problem.nominal_step_width, "clearance": p[3], "friction": gc.mu,
+                "objective_scale": gc.objective_scale}  # fmt: skip
     res = resolve_config(cfg, defaults)
     grid = make_grid(res)
     return Setup(res, robot, problem, grid, make_plan(res, grid))
