@@ -66,8 +66,10 @@ TARGETS = ("step_length", "speed", "step_width", "clearance")
 # has eigenvalues 4e-11 .. 8e-5 (0.3 m, 0.65 m/s): below IPOPT's first regularisation
 # (1e-4), which it then needed at every iteration and crawled (1,000 iterations, 940 s, not
 # converged, 43 % above the optimum); scaled by 1e3 it converged in 36 iterations (26 s) to
-# our solver's optimum.
-OBJECTIVE_SCALE = {"torque": 1e3, "cot": 1e2}
+# our solver's optimum (five-link: 20 -> 15 iterations). The cost of transport is O(0.1-1)
+# and stays unscaled: on the five-link walker IPOPT did not converge on it in 300 iterations
+# at any factor from 1 to 1e3 (the smoothed |power| integrand is hard on its own).
+OBJECTIVE_SCALE = {"torque": 1e3, "cot": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
