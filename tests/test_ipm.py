@@ -131,9 +131,9 @@ def test_kkt_solve_matches_dense(prob, batch):
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
 
 
-def _grid_against_ipopt(prob, steps, speeds, max_iter):
-    """A grid (steps x speeds) from the generic guess: ours in one batch, IPOPT from the same
-    guesses -> (points, targets, our solutions, IPOPT's solver, IPOPT's solutions)."""
+def _grid(prob, steps, speeds, max_iter):
+    """A grid (steps x speeds) from the generic guess, ours in one batch -> (points, targets,
+    guesses, our solutions, an IPOPT solver of the same NLP)."""
     from hzdjax.collocation import generic_guess_batch
     from hzdjax.solver.ipopt import IpoptSolver
 
@@ -141,11 +141,7 @@ def _grid_against_ipopt(prob, steps, speeds, max_iter):
     P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
     Z0 = generic_guess_batch(prob, P)
     ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=max_iter)).solve_batch(Z0, P)
-    ref_solver = IpoptSolver(prob.nlp, P[0])
-    ref = [ref_solver.solve(z, p) for z, p in zip(Z0, P, strict=True)]
-    agree = np.mean([o.status == r.status for o, r in zip(ours, ref, strict=True)])
-    assert agree >= 0.98, [(o.status.word, r.status.word) for o, r in zip(ours, ref, strict=True)]
-    return pts, P, ours, ref_solver, ref
+    return pts, P, Z0, ours, IpoptSolver(prob.nlp, P[0])
 
 
 @pytest.mark.slow
@@ -153,9 +149,12 @@ def test_grid_5x5_matches_ipopt(prob):
     """The 5 x 5 five-link grid (step 0.3-0.5 m x speed 0.5-0.8 m/s) in one batch: status
     agrees with IPOPT on >= 98 % of the points, objectives within 1e-6 where both converge,
     violation <= 1e-8 (about 6 min on a 2-core CPU, most of it compilation)."""
-    _, _, ours, _, ref = _grid_against_ipopt(
+    _, P, Z0, ours, ref_solver = _grid(
         prob, np.linspace(0.3, 0.5, 5), np.linspace(0.5, 0.8, 5), 300
     )
+    ref = [ref_solver.solve(z, p) for z, p in zip(Z0, P, strict=True)]
+    agree = np.mean([o.status == r.status for o, r in zip(ours, ref, strict=True)])
+    assert agree >= 0.98, [(o.status.word, r.status.word) for o, r in zip(ours, ref, strict=True)]
     for o, r in zip(ours, ref, strict=True):
         if o.status == r.status == Status.CONVERGED:
             assert o.max_violation <= FEAS_TOL
@@ -172,15 +171,12 @@ def test_digit_grid_3x3_matches_ipopt(digit):
     converges there again (a check that ours is a local optimum by the reference's own
     test). One line a point as it is done, with -s (about 15 min on a 2-core CPU, half of
     it compilation)."""
-    from hzdjax.collocation import generic_guess_batch
-    from hzdjax.solver.ipopt import WARM_START, IpoptOptions, IpoptSolver
+    from hzdjax.solver.ipopt import WARM_START, IpoptOptions
 
     prob = GaitProblem(digit, GaitConfig(n_intervals=10))
-    pts = [(a, b) for a in np.linspace(0.15, 0.45, 3) for b in np.linspace(0.3, 1.0, 3)]
-    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
-    Z0 = generic_guess_batch(prob, P)
-    ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=500)).solve_batch(Z0, P)
-    ref_solver = IpoptSolver(prob.nlp, P[0])
+    pts, P, Z0, ours, ref_solver = _grid(
+        prob, np.linspace(0.15, 0.45, 3), np.linspace(0.3, 1.0, 3), 500
+    )
     warm = IpoptOptions(extra=WARM_START)
     rows = []
     for (a, b), o, z0, p in zip(pts, ours, Z0, P, strict=True):

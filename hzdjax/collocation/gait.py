@@ -91,8 +91,8 @@ class GaitConfig:
     # knob with the same values: Digit's 21 node Hessians need 371 MB of working memory at
     # once, 48 MB in chunks of 12 (XLA CPU buffer assignment), and ran no slower on the CPU
     hessian_chunk: int = 16
-    # the solvers' internal objective factor (None: OBJECTIVE_SCALE of the cost); reported
-    # costs are unscaled
+    # the solvers' internal objective factor (None: OBJECTIVE_SCALE of the cost, filled in
+    # at construction, so equal settings give equal configs); reported costs are unscaled
     objective_scale: float | None = None
 
     def __post_init__(self):
@@ -110,7 +110,9 @@ class GaitConfig:
             )
         if not self.loop_omega > 0:
             raise ConfigError(None, "loop_omega", f"must be > 0 (1/s), got {self.loop_omega}")
-        if self.objective_scale is not None and not self.objective_scale > 0:
+        if self.objective_scale is None:  # the cost's default, resolved here once
+            object.__setattr__(self, "objective_scale", OBJECTIVE_SCALE[self.cost])
+        if not self.objective_scale > 0:
             raise ConfigError(None, "objective_scale", f"must be > 0, got {self.objective_scale}")
 
 
@@ -525,8 +527,7 @@ class GaitProblem:
             link_g=link_g, stage_fn=self._stage_fn, bnd_fn=self._bnd_fn, stage_data=d,
             blocks_fn=self._blocks,
             cl_s=cl, cu_s=cu, cl_b=cl_b, cu_b=cu_b, xl=xl, xu=xu, gl=gl, gu=gu,
-            objective_scale=float(self.config.objective_scale
-                                  or OBJECTIVE_SCALE[self.config.cost]),
+            objective_scale=float(self.config.objective_scale),
         )  # fmt: skip
 
     def _node_bounds(self):

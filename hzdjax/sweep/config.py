@@ -386,7 +386,7 @@ def resolve_config(cfg: SweepConfig, defaults: dict) -> SweepConfig:
             d["targets"][t] = float(defaults[t])
     if d["friction"] is None:
         d["friction"] = float(defaults["friction"])
-    if d["solver"].get("objective_scale") is None and "objective_scale" in defaults:
+    if d["solver"]["objective_scale"] is None:
         d["solver"]["objective_scale"] = float(defaults["objective_scale"])
     if d["warm_start"]["mode"] == "continuation" and "seed" not in d["warm_start"]:
         d["warm_start"]["seed"] = [(len(a.points()) - 1) // 2 for a in cfg.grid.values()]

@@ -131,7 +131,6 @@ def prepare(cfg: SweepConfig) -> Setup:
     """Robot, gait problem, resolved config, grid and plan (nothing written)."""
     import hzdjax
     from hzdjax.collocation import GaitConfig, GaitProblem
-    from hzdjax.collocation.gait import OBJECTIVE_SCALE
     from hzdjax.robot import resolve
 
     path = str(resolve(cfg.robot).resolve())
@@ -147,7 +146,7 @@ def prepare(cfg: SweepConfig) -> Setup:
         cost=cfg.cost,
         mu=cfg.friction or robot.friction,
         torque_scale=cfg.limits.torque_scale,
-        objective_scale=cfg.solver.objective_scale or OBJECTIVE_SCALE[cfg.cost],
+        objective_scale=cfg.solver.objective_scale,
     )
     problem = _memo(_PROBLEMS, (path, gc), lambda: GaitProblem(robot, gc))
     p = np.asarray(problem.targets(1.0, 1.0))
