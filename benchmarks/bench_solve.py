@@ -4,7 +4,7 @@ optionally against IPOPT on the same NLPs in a pool of CPU processes.
     python benchmarks/bench_solve.py [--robot digit] [--steps 0.15 0.45 11]
         [--speeds 0.3 1.0 11] [--intervals 10] [--chunk 121] [--max-iter 500]
         [--hessian-chunk 16] [--ipopt-procs 16] [--ipopt-points 16] [--ipopt-deadline S]
-        [--ipopt-from-ours] [--progress K] [--compile-only]
+        [--ipopt-from-ours] [--progress K] [--compile-only] [--one-program]
         [--out benchmarks/results/solve-<robot>.json]
 
 Prints a table and writes JSON: wall time with and without compilation, gaits per second,
@@ -209,6 +209,9 @@ def main(argv=None) -> int:
     ap.add_argument("--compile-only", action="store_true",
                     help="compile the solver for the chunk, write the times, stop (for "
                     "comparing XLA_FLAGS: benchmarks/gpu/compile_flags.sh)")  # fmt: skip
+    ap.add_argument("--one-program", action="store_true",
+                    help="the solver as one program (the whole loop on the device) instead "
+                    "of the split driver's three programs compiled side by side")  # fmt: skip
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     hzdjax.enable_compilation_cache()
@@ -235,21 +238,18 @@ def main(argv=None) -> int:
             warm.start()
     opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
                           constr_viol_tol=args.constr_viol_tol)  # fmt: skip
-    solver = ipm.IpmSolver(prob.nlp, P[0], opts)
-    t1 = time.perf_counter()
+    solver = ipm.IpmSolver(prob.nlp, P[0], opts, split=False if args.one_program else None)
     zc, pc = jnp.asarray(Z0[:chunk]), jnp.asarray(P[:chunk])
     if zc.shape[0] < chunk:
         zc = jnp.concatenate([zc, jnp.repeat(zc[-1:], chunk - zc.shape[0], 0)])
         pc = jnp.concatenate([pc, jnp.repeat(pc[-1:], chunk - pc.shape[0], 0)])
-    # the solver's two programs (the start and the loop; the loop is the same for a whole
-    # solve and for --progress segments), lowered then compiled ahead of time
-    start, run = solver._segment_fns(opts)
-    lo_start = start.lower(zc, pc)
-    lo_run = run.lower(jax.eval_shape(start, zc, pc), pc, jnp.asarray(0, jnp.int32))
-    t_lower = time.perf_counter() - t1
-    lo_start.compile()
-    lo_run.compile()  # jit's cache is not shared with AOT: the solve reads the persistent one
-    t_compile = time.perf_counter() - t1
+    # the solver's programs for the chunk, lowered then compiled ahead of time (split: the
+    # start, the node derivatives and the rest of an iteration, compiled side by side;
+    # --one-program: the start and the loop, the loop the same for a whole solve and for
+    # --progress segments)
+    ct = solver.compile(zc, pc)
+    t_lower, t_compile = ct["lower_s"], ct["compile_s"]
+    driver = "split" if solver.split else "one-program"
     progress = None
     if args.progress:  # a line every K iterations (same iterates)
         t_seg = [time.perf_counter()]
@@ -264,11 +264,17 @@ def main(argv=None) -> int:
             )
 
     print(f"  of which tracing + lowering {t_lower:.1f} s", flush=True)
-    print(f"compiled the solver for a chunk of {chunk} in {t_compile:.1f} s", flush=True)
+    print(
+        f"compiled the solver for a chunk of {chunk} in {t_compile:.1f} s ({driver}: "
+        + ", ".join(f"{k} {v:.1f}" for k, v in ct.items())
+        + ")",
+        flush=True,
+    )
     if args.compile_only:
         dev = jax.devices()[0]
         res = {"robot": robot.name, "chunk": chunk, "device": str(dev.device_kind),
-               "compile_s": t_compile, "lower_s": t_lower, **_run_info()}  # fmt: skip
+               "compile_s": t_compile, "lower_s": t_lower, "driver": driver,
+               "compile_times": ct, **_run_info()}  # fmt: skip
         out = Path(args.out or REPO / f"benchmarks/results/compile-{robot.name}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(res, indent=2))
@@ -277,7 +283,8 @@ def main(argv=None) -> int:
     t2 = time.perf_counter()
     if progress:
         t_seg[0] = t2
-    # compiles again, from the persistent cache
+    # split: the programs compiled above; one program: compiled again, from the persistent
+    # cache (jit's cache is not AOT's)
     sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress, segment=args.progress)
     t_first = time.perf_counter() - t2
     print(f"first solve {t_first:.1f} s", flush=True)
@@ -292,7 +299,7 @@ def main(argv=None) -> int:
     res = {
         "robot": robot.name, "points": B, "chunk": chunk, "nlp": prob.size_report(),
         "device": str(dev.device_kind), "platform": dev.platform,
-        "compile_s": t_compile, "lower_s": t_lower,
+        "compile_s": t_compile, "lower_s": t_lower, "driver": driver, "compile_times": ct,
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,
         "wall_with_compile_s": t_compile + (t_solve if args.repeat else t_first),
         "guess_s": t_guess,

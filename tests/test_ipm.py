@@ -71,12 +71,16 @@ def test_batch_independent(prob, batch, ipm_solutions):
     np.testing.assert_allclose(one.z, sols[1].z, rtol=0, atol=1e-12)
 
 
-def test_segmented_driver_same_iterates(batch, ipm_solutions):
-    """Run 7 iterations at a time with a progress callback: the same final iterates, and the
-    callback sees the iteration count grow by at most 7 a segment."""
+def test_segmented_driver_same_iterates(prob, batch, ipm_solutions):
+    """The one-program driver (the whole loop on the device, split=False) run 7 iterations
+    at a time with a progress callback: the split driver's final iterates (the default,
+    ipm_solutions), and the callback sees the iteration count grow by at most 7 a
+    segment."""
     solver, sols = ipm_solutions
+    assert solver.split
+    one = IpmSolver(prob.nlp, batch[1][0], solver.options, split=False)
     seen = []
-    st = solver.solve_states(*batch, progress=lambda s: seen.append(int(s.it.max())), segment=7)
+    st = one.solve_states(*batch, progress=lambda s: seen.append(int(s.it.max())), segment=7)
     assert seen[-1] == max(s.iterations for s in sols)
     steps = [b - a for a, b in zip([0] + seen, seen, strict=False)]
     assert all(0 < d <= 7 for d in steps[:-1]) and 0 <= steps[-1] <= 7  # last: the stop
@@ -97,7 +101,8 @@ def test_polish_step_is_least_change_feasibility(prob, batch):
 
     @jax.jit
     def run(z0, p):
-        st, Ps, blk = ipm._prepare(nlp, P, p, ipm.init(nlp, P, z0, p, o), o)
+        st0 = ipm.init(nlp, P, z0, p, o)
+        st, Ps, blk = ipm._prepare(nlp, P, st0, ipm.raw_blocks(nlp, p, st0), o)
         res = ipm._residuals(nlp, Ps, st, blk)
         d = ipm._direction(nlp, Ps, st, blk, res, st.mu, o, jnp.asarray(True))
         gl, gu, _, _ = ipm._gaps(Ps, st.z, st.s)

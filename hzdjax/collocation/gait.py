@@ -371,28 +371,40 @@ class GaitProblem:
         vc = [self._vc_acc(x[j * nw : (j + 1) * nw], alpha, T, d[j]) for j in range(ps)]
         return cost * self._cost_scale(p), jnp.concatenate(defect + vc)
 
-    def _blocks(self, nlp, z, y, sigma, p, hessian):
-        """All derivative blocks at once: the node derivatives (dynamics differentiated over
-        one node's variables) in one vmap over every node, the cheap interval parts
-        (defects, virtual constraints, cost) in one vmap over stages, the boundary once."""
-        from hzdjax.collocation.nlp import StageBlocks
-
+    def _node_blocks(self, nlp, z, y, sigma, p, hessian=True):
+        """The node derivatives (the dynamics differentiated over one node's variables) of
+        every node, stage k's nodes j = 0 .. ps-1 then the final knot, in one vmap: most of
+        the derivative code (``StageNLP.blocks_pre``: a program of its own)."""
         nw, ps, ne, ni = self.lay.size, self.per_stage, self.n_node_eq, self.n_node_ineq
         K, n_int = nlp.K, self.n_interval
         X, g = nlp.split(z)
-        theta, wN, _ = self._split_g(g)
+        _, wN, _ = self._split_g(g)
         Ys, yb = y[: K * nlp.ncs].reshape(K, nlp.ncs), y[K * nlp.ncs :]
         n_rest = nlp.ncb - ne - self.n_cone - hybrid.n_cone_rows(self.robot, self.swing)
         o_in = ps * ne + n_int
-        # every node: stage k's nodes j = 0 .. ps-1, then the final knot
         W = jnp.concatenate([X.reshape(K * ps, nw), wN[None]], 0)
         y_eq = jnp.concatenate([Ys[:, : ps * ne].reshape(K * ps, ne), yb[None, :ne]], 0)
         y_cone_N = yb[ne + n_rest : ne + n_rest + self.n_cone]
         y_in_N = jnp.concatenate([y_cone_N, jnp.zeros(ni - self.n_cone, z.dtype)])
         y_in = jnp.concatenate([Ys[:, o_in : o_in + ps * ni].reshape(K * ps, ni), y_in_N[None]])
-        J_eq, J_in, Hn = jax.vmap(lambda w, ye, yi: self._node_derivs(w, p, ye, yi, hessian))(
-            W, y_eq, y_in
-        )
+        return jax.vmap(lambda w, ye, yi: self._node_derivs(w, p, ye, yi, hessian))(W, y_eq, y_in)
+
+    def _blocks(self, nlp, z, y, sigma, p, hessian, pre=None):
+        """All derivative blocks at once: the node derivatives (:meth:`_node_blocks`, or
+        ``pre``, their value computed apart), the cheap interval parts (defects, virtual
+        constraints, cost) in one vmap over stages, the boundary once."""
+        from hzdjax.collocation.nlp import StageBlocks
+
+        nw, ps, ne, ni = self.lay.size, self.per_stage, self.n_node_eq, self.n_node_ineq
+        K, n_int = nlp.K, self.n_interval
+        X, g = nlp.split(z)
+        theta, _, _ = self._split_g(g)
+        Ys, yb = y[: K * nlp.ncs].reshape(K, nlp.ncs), y[K * nlp.ncs :]
+        n_rest = nlp.ncb - ne - self.n_cone - hybrid.n_cone_rows(self.robot, self.swing)
+        o_in = ps * ne + n_int
+        if pre is None:
+            pre = self._node_blocks(nlp, z, y, sigma, p, hessian)
+        J_eq, J_in, Hn = pre
         # stage blocks over w_k = [x_k, link_k, theta]
         links = nlp.links(X, g)
         Wst = jnp.concatenate([X, links, jnp.broadcast_to(theta, (K, theta.shape[0]))], 1)
@@ -525,7 +537,7 @@ class GaitProblem:
         return StageNLP(
             K=N, nx=nodes * nw, ng=len(gl), nlink=nw, ntheta=1 + self.n_alpha,
             link_g=link_g, stage_fn=self._stage_fn, bnd_fn=self._bnd_fn, stage_data=d,
-            blocks_fn=self._blocks,
+            blocks_fn=self._blocks, blocks_pre=self._node_blocks,
             cl_s=cl, cu_s=cu, cl_b=cl_b, cu_b=cu_b, xl=xl, xu=xu, gl=gl, gu=gu,
             objective_scale=float(self.config.objective_scale),
         )  # fmt: skip

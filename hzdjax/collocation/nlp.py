@@ -51,8 +51,12 @@ class StageNLP:
     gl: np.ndarray  # (ng,)
     gu: np.ndarray
     # optional structure-aware derivatives, same result as the default (jax on stage_fn
-    # and bnd_fn): blocks_fn(nlp, z, y, sigma, p, hessian) -> StageBlocks
+    # and bnd_fn): blocks_fn(nlp, z, y, sigma, p, hessian, pre=None) -> StageBlocks; and
+    # optionally the bulk of its work apart, blocks_pre(nlp, z, y, sigma, p) -> pre (the
+    # Hessian case), which blocks_fn then takes instead of computing it: solvers compile
+    # the two as programs of their own, in parallel (compile time)
     blocks_fn: Callable | None = None
+    blocks_pre: Callable | None = None
     # the factor the solvers multiply the objective by internally (IPOPT's
     # obj_scaling_factor; reported objectives are unscaled): the problem's own statement of
     # its cost's size, so that the reduced Hessian is not lost under the solvers'
@@ -135,15 +139,20 @@ class StageNLP:
         return sigma * self.objective(z, p) + jnp.dot(y, self.constraints(z, p))
 
     # ---- stage blocks -----------------------------------------------------------------
-    def stage_blocks(self, z, y, sigma, p, hessian: bool = True) -> StageBlocks:
+    def stage_blocks(self, z, y, sigma, p, hessian: bool = True, pre=None) -> StageBlocks:
         """Dense per-stage derivative blocks at (z, multipliers y, objective weight sigma).
 
         Stage k, over its arguments w_k = [x_k, l_k, theta] (nw = nx + nlink + ntheta):
         the constraint Jacobian Jc (K, ncs, nw), cost gradient gf (K, nw), and the Hessian
         of sigma f + y_k . c, H (K, nw, nw). Boundary, over [x_0, g]: Jb, gF, Hb.
+        ``pre``: ``blocks_pre`` at the same arguments (Hessian case), computed apart.
         """
         if self.blocks_fn is not None:
+            if pre is not None:
+                return self.blocks_fn(self, z, y, sigma, p, hessian, pre=pre)
             return self.blocks_fn(self, z, y, sigma, p, hessian)
+        if pre is not None:
+            raise ValueError("stage_blocks: pre given, but the NLP has no blocks_fn")
         X, g = self.split(z)
         Ys, yb = y[: self.K * self.ncs].reshape(self.K, self.ncs), y[self.K * self.ncs :]
         L = self.links(X, g)

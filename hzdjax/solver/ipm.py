@@ -19,9 +19,13 @@ reach the same local solutions from the same start:
 Contract (optimistix style): an immutable :class:`IpmOptions`, ``init`` / ``step`` /
 ``terminated``, one driver (``run_steps``; ``solve_one`` for a whole solve) owning the
 ``while_loop``, statuses from :class:`~hzdjax.solver.results.Status` per problem.
-``IpmSolver.solve_batch`` vmaps the driver over targets and initial guesses, in chunks (two
-compiled programs, ``init``'s and the loop's, the loop's shared by whole and segmented
-solves); a point that hits a NaN ends with
+``IpmSolver.solve_batch`` vmaps over targets and initial guesses, in chunks, with one of two
+drivers giving the same iterates: the split driver (the default where the NLP has
+``blocks_pre``) runs the loop on the host, an iteration being two programs, the node
+derivatives (``pre_blocks``: most of the code) and the rest (``split_step``), compiled side by
+side in threads with ``init``'s (compile time is most of a cold run, and XLA compiles a
+program on one core); the one-program driver (``split=False``) vmaps ``run_steps``, two
+programs in all, ``init``'s and the loop's. A point that hits a NaN ends with
 ``non_finite`` and leaves the others untouched. Differences from IPOPT: no restoration
 phase (a run of failed line searches ends the point as infeasible or failed), no second-order
 correction, multipliers start at zero; and a feasibility polish (``IpmOptions.polish``): once
@@ -326,13 +330,32 @@ def _max_step(x, dx, has, tau):
     return jnp.minimum(1.0, ratio.min(initial=jnp.inf))
 
 
-def _prepare(nlp, P0: Problem, p, st: IpmState, o: IpmOptions):
-    """The scaled blocks at the iterate, the scaled problem data, and the state; the first
-    iteration (it = 0, y = 0) also sets the scaling (:func:`_start_scaling`): its blocks
-    are computed with objective weight 1 and their Hessian (sf times the objective's, as
-    y = 0) multiplied by sf once it is known."""
+def _weights(st: IpmState):
+    """The blocks' multipliers and objective weight: the state's (the first iteration's
+    objective weight 1, see :func:`_prepare`)."""
+    return st.y * st.sr, jnp.where(st.it == 0, 1.0, st.sf)
+
+
+def raw_blocks(nlp, p, st: IpmState, pre=None) -> StageBlocks:
+    """The derivative blocks of an iteration, unscaled; ``pre``: :func:`pre_blocks` at
+    ``st``, computed apart."""
+    y, w = _weights(st)
+    return nlp.stage_blocks(st.z, y, w, p, hessian=True, pre=pre)
+
+
+def pre_blocks(nlp, p, st: IpmState):
+    """The bulk of an iteration's derivative work (``StageNLP.blocks_pre``), for the split
+    driver's first program."""
+    y, w = _weights(st)
+    return nlp.blocks_pre(nlp, st.z, y, w, p)
+
+
+def _prepare(nlp, P0: Problem, st: IpmState, raw: StageBlocks, o: IpmOptions):
+    """The scaled blocks at the iterate (from :func:`raw_blocks`), the scaled problem
+    data, and the state; the first iteration (it = 0, y = 0) also sets the scaling
+    (:func:`_start_scaling`): its blocks are computed with objective weight 1 and their
+    Hessian (sf times the objective's, as y = 0) multiplied by sf once it is known."""
     first = st.it == 0
-    raw = nlp.stage_blocks(st.z, st.y * st.sr, jnp.where(first, 1.0, st.sf), p, hessian=True)
     st = jax.tree_util.tree_map(lambda a, b: jnp.where(first, a, b),
                                 _start_scaling(nlp, P0, st, raw, o), st)  # fmt: skip
     w = jnp.where(first, st.sf, 1.0)
@@ -342,7 +365,12 @@ def _prepare(nlp, P0: Problem, p, st: IpmState, o: IpmOptions):
 
 def step(nlp, P0, p, st: IpmState, o: IpmOptions) -> IpmState:
     """One iteration; ``P0`` the unscaled problem data (scaled here by the state's rows)."""
-    st, P, blk = _prepare(nlp, P0, p, st, o)
+    return step_from_blocks(nlp, P0, p, st, raw_blocks(nlp, p, st), o)
+
+
+def step_from_blocks(nlp, P0, p, st: IpmState, raw: StageBlocks, o: IpmOptions) -> IpmState:
+    """The iteration given its derivative blocks (:func:`raw_blocks` at ``st``)."""
+    st, P, blk = _prepare(nlp, P0, st, raw, o)
     res = _residuals(nlp, P, st, blk)
     err0 = _error(P, st, res, 0.0)
     viol = _unscaled_violation(P, st)
@@ -492,6 +520,15 @@ def run_steps(nlp: StageNLP, P: Problem, p, st: IpmState, o: IpmOptions, k) -> I
     return _strong(c[0])
 
 
+def split_step(nlp: StageNLP, P: Problem, p, st: IpmState, pre, o: IpmOptions) -> IpmState:
+    """The split driver's second program: one iteration from the node blocks ``pre``
+    (:func:`pre_blocks` at ``st``); a point that has stopped keeps its state, as in the
+    vmapped while_loop of :func:`run_steps`."""
+    new = step_from_blocks(nlp, P, p, st, raw_blocks(nlp, p, st, pre), o)
+    done = terminated(st)
+    return _strong(jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), st, new))
+
+
 def _to_the_end(o: IpmOptions):
     """A step bound that never binds: every point stops by ``max_iter`` + 1 iterations."""
     return jnp.asarray(o.max_iter + 2, jnp.int32)
@@ -517,6 +554,9 @@ def resolve_devices(devices) -> list:
 class IpmSolver:
     """Batched solves of one NLP family; compiled once per (options, chunk size).
 
+    ``split`` (None: where the NLP has ``blocks_pre``): the split driver (module docstring);
+    False: the one-program driver.
+
     ``devices`` (None: one device, the default one; ``"all"``, N or a list): with more than
     one, a chunk's batch axis is split over them (``jax.shard_map`` over a one-axis Mesh);
     every device runs its own share's while_loop to its own end, with no communication, and
@@ -524,30 +564,75 @@ class IpmSolver:
     the batch it is solved in, so the result equals the one-device run's."""
 
     def __init__(self, nlp: StageNLP, p_example=None, options: IpmOptions = IpmOptions(),
-                 devices=None):  # fmt: skip
+                 devices=None, split: bool | None = None):  # fmt: skip
         self.nlp, self.options = nlp, options
         self.P, self.cl, self.cu = problem_data(nlp)
         self.devices = None if devices is None else resolve_devices(devices)
+        can = nlp.blocks_fn is not None and nlp.blocks_pre is not None
+        if split and not can:
+            raise ValueError("IpmSolver: split=True needs an NLP with blocks_fn and blocks_pre")
+        self.split = can if split is None else bool(split)
         self._fns = {}
 
     @property
     def n_devices(self) -> int:
         return 1 if self.devices is None else len(self.devices)
 
-    def _batched(self, one, shared: int = 0):
-        """jit(vmap(one)) over its arguments but the last ``shared`` (the same for the whole
-        batch), split over the devices if several."""
-        axes = (0, 0) + (None,) * shared
-        batched = jax.vmap(one, in_axes=axes)
-        if self.n_devices > 1:
-            from jax.sharding import Mesh
-            from jax.sharding import PartitionSpec as Spec
+    def _batched(self, one, shared: int = 0, batched: int = 2):
+        """jit(vmap(one)) over its first ``batched`` arguments (the last ``shared``: the
+        same for the whole batch), split over the devices if several."""
+        axes = (0,) * batched + (None,) * shared
+        fn = jax.vmap(one, in_axes=axes)
+        if self.n_devices == 1:
+            return jax.jit(fn)
+        from jax.sharding import Mesh, NamedSharding
+        from jax.sharding import PartitionSpec as Spec
 
-            mesh = Mesh(np.array(self.devices), ("batch",))
-            specs = tuple(Spec("batch") if a == 0 else Spec() for a in axes)
-            batched = jax.shard_map(batched, mesh=mesh, in_specs=specs,
-                                    out_specs=Spec("batch"), check_vma=False)  # fmt: skip
-        return jax.jit(batched)
+        mesh = Mesh(np.array(self.devices), ("batch",))
+        specs = tuple(Spec("batch") if a == 0 else Spec() for a in axes)
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=Spec("batch"),
+                           check_vma=False)  # fmt: skip
+        # explicit shardings: the split driver calls the programs compiled ahead of time
+        return jax.jit(fn, in_shardings=tuple(NamedSharding(mesh, s) for s in specs),
+                       out_shardings=NamedSharding(mesh, Spec("batch")))  # fmt: skip
+
+    def _split_programs(self, o: IpmOptions, Z0, P):
+        """The split driver's three programs for these shapes, compiled ahead of time:
+        ``start(Z0, P)``, ``pre(states, P)`` (:func:`pre_blocks`: the node derivatives,
+        most of the code) and ``step(states, pre, P)`` (:func:`split_step`). Each is
+        compiled in a thread of its own as soon as it is lowered: XLA compiles one program
+        on one core, so the three compile side by side (and beside the next one's
+        tracing), where the one-program driver compiles all of the code on one core."""
+        key = (o, "split", Z0.shape, P.shape)
+        if key in self._fns:
+            return self._fns[key]
+        from concurrent.futures import ThreadPoolExecutor
+
+        nlp, Pd = self.nlp, self.P
+        start = self._batched(lambda z0, p: _strong(init(nlp, Pd, z0, p, o)))
+        pre = self._batched(lambda st, p: pre_blocks(nlp, p, st))
+        stp = self._batched(lambda st, pr, p: split_step(nlp, Pd, p, st, pr, o), batched=3)
+        t0 = time.perf_counter()
+        done = {}
+
+        def compile_(name, lo):  # in a thread: XLA's compile releases the GIL
+            out = lo.compile()
+            done[name] = time.perf_counter() - t0
+            return out
+
+        with ThreadPoolExecutor(3) as ex:
+            lo_start = start.lower(Z0, P)
+            st = lo_start.out_info
+            lo_pre = pre.lower(st, P)
+            jobs = [ex.submit(compile_, "start", lo_start), ex.submit(compile_, "pre", lo_pre)]
+            lo_step = stp.lower(st, lo_pre.out_info, P)
+            jobs.append(ex.submit(compile_, "step", lo_step))
+            t_lower = time.perf_counter() - t0
+            out = tuple(j.result() for j in jobs)
+        self.compile_times = {"lower_s": t_lower, "compile_s": time.perf_counter() - t0,
+                              **{f"{k}_done_s": v for k, v in done.items()}}  # fmt: skip
+        self._fns[key] = out
+        return out
 
     def _segment_fns(self, o: IpmOptions):
         """The two compiled programs of a solve: ``start(Z0, P)`` (the initial states) and
@@ -570,6 +655,8 @@ class IpmSolver:
         the compiled program."""
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
+        if self.split:
+            return self._solve_split(Z0, P, o, progress, segment)
         start, run = self._segment_fns(o)
         st = start(Z0, P)
         if progress is None:
@@ -581,6 +668,39 @@ class IpmSolver:
             progress(host)
             if not (host.status == RUNNING).any():
                 return st
+
+    def _solve_split(self, Z0, P, o: IpmOptions, progress, segment: int) -> IpmState:
+        """The split driver: the iteration loop on the host, one (pre, step) pair of calls
+        an iteration, the batch's statuses read after each (a few bytes: the device stays
+        busy with the next dispatch); stopped points are carried unchanged, as in the
+        while_loop, so the iterates are those of the one-program driver."""
+        start, pre, stp = self._split_programs(o, Z0, P)
+        st = start(Z0, P)
+        for it in range(1, o.max_iter + 3):
+            st = stp(st, pre(st, P), P)
+            running = bool((np.asarray(st.status) == RUNNING).any())
+            if progress is not None and (it % segment == 0 or not running):
+                progress(jax.tree_util.tree_map(np.asarray, st))
+            if not running:
+                break
+        return st
+
+    def compile(self, Z0, P, options: IpmOptions | None = None) -> dict:
+        """Compile the solver for a chunk of this shape ahead of time; returns the seconds
+        spent: ``lower_s`` (tracing and lowering), ``compile_s`` (lowering included)."""
+        o = options or self.options
+        Z0, P = jnp.asarray(Z0), jnp.asarray(P)
+        if self.split:
+            self._split_programs(o, Z0, P)
+            return dict(self.compile_times)
+        start, run = self._segment_fns(o)
+        t0 = time.perf_counter()
+        lo_start = start.lower(Z0, P)
+        lo_run = run.lower(jax.eval_shape(start, Z0, P), P, jnp.asarray(0, jnp.int32))
+        t_lower = time.perf_counter() - t0
+        lo_start.compile()
+        lo_run.compile()  # jit's cache is not AOT's: the solve reads the persistent cache
+        return {"lower_s": t_lower, "compile_s": time.perf_counter() - t0}
 
     def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None,
                     progress=None, segment: int = 10):  # fmt: skip
