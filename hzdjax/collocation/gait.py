@@ -371,17 +371,22 @@ class GaitProblem:
         vc = [self._vc_acc(x[j * nw : (j + 1) * nw], alpha, T, d[j]) for j in range(ps)]
         return cost * self._cost_scale(p), jnp.concatenate(defect + vc)
 
+    def _block_layout(self, nlp, z, y):
+        """(X, g, stage multipliers (K, ncs), boundary multipliers, the boundary's rows
+        between its node equalities and its cones, the stage rows' first inequality)."""
+        K = nlp.K
+        X, g = nlp.split(z)
+        n_rest = nlp.ncb - self.n_node_eq - self.n_cone - hybrid.n_cone_rows(self.robot, self.swing)
+        o_in = self.per_stage * self.n_node_eq + self.n_interval
+        return X, g, y[: K * nlp.ncs].reshape(K, nlp.ncs), y[K * nlp.ncs :], n_rest, o_in
+
     def _node_blocks(self, nlp, z, y, sigma, p, hessian=True):
         """The node derivatives (the dynamics differentiated over one node's variables) of
         every node, stage k's nodes j = 0 .. ps-1 then the final knot, in one vmap: most of
         the derivative code (``StageNLP.blocks_pre``: a program of its own)."""
         nw, ps, ne, ni = self.lay.size, self.per_stage, self.n_node_eq, self.n_node_ineq
-        K, n_int = nlp.K, self.n_interval
-        X, g = nlp.split(z)
-        _, wN, _ = self._split_g(g)
-        Ys, yb = y[: K * nlp.ncs].reshape(K, nlp.ncs), y[K * nlp.ncs :]
-        n_rest = nlp.ncb - ne - self.n_cone - hybrid.n_cone_rows(self.robot, self.swing)
-        o_in = ps * ne + n_int
+        X, g, Ys, yb, n_rest, o_in = self._block_layout(nlp, z, y)
+        K, wN = nlp.K, self._split_g(g)[1]
         W = jnp.concatenate([X.reshape(K * ps, nw), wN[None]], 0)
         y_eq = jnp.concatenate([Ys[:, : ps * ne].reshape(K * ps, ne), yb[None, :ne]], 0)
         y_cone_N = yb[ne + n_rest : ne + n_rest + self.n_cone]
@@ -396,12 +401,8 @@ class GaitProblem:
         from hzdjax.collocation.nlp import StageBlocks
 
         nw, ps, ne, ni = self.lay.size, self.per_stage, self.n_node_eq, self.n_node_ineq
-        K, n_int = nlp.K, self.n_interval
-        X, g = nlp.split(z)
-        theta, _, _ = self._split_g(g)
-        Ys, yb = y[: K * nlp.ncs].reshape(K, nlp.ncs), y[K * nlp.ncs :]
-        n_rest = nlp.ncb - ne - self.n_cone - hybrid.n_cone_rows(self.robot, self.swing)
-        o_in = ps * ne + n_int
+        X, g, Ys, yb, n_rest, o_in = self._block_layout(nlp, z, y)
+        K, n_int, theta = nlp.K, self.n_interval, self._split_g(g)[0]
         if pre is None:
             pre = self._node_blocks(nlp, z, y, sigma, p, hessian)
         J_eq, J_in, Hn = pre
