@@ -529,9 +529,13 @@ def split_step(nlp: StageNLP, P: Problem, p, st: IpmState, pre, o: IpmOptions) -
     return _strong(jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), st, new))
 
 
-def _to_the_end(o: IpmOptions):
+def _max_steps(o: IpmOptions) -> int:
     """A step bound that never binds: every point stops by ``max_iter`` + 1 iterations."""
-    return jnp.asarray(o.max_iter + 2, jnp.int32)
+    return o.max_iter + 2
+
+
+def _to_the_end(o: IpmOptions):
+    return jnp.asarray(_max_steps(o), jnp.int32)
 
 
 def solve_one(nlp: StageNLP, P: Problem, z0, p, o: IpmOptions) -> IpmState:
@@ -597,7 +601,8 @@ class IpmSolver:
                        out_shardings=NamedSharding(mesh, Spec("batch")))  # fmt: skip
 
     def _split_programs(self, o: IpmOptions, Z0, P):
-        """The split driver's three programs for these shapes, compiled ahead of time:
+        """The split driver's three programs for these shapes, compiled ahead of time, and
+        the seconds their compilation took (the first time):
         ``start(Z0, P)``, ``pre(states, P)`` (:func:`pre_blocks`: the node derivatives,
         most of the code) and ``step(states, pre, P)`` (:func:`split_step`). Each is
         compiled in a thread of its own as soon as it is lowered: XLA compiles one program
@@ -629,10 +634,10 @@ class IpmSolver:
             jobs.append(ex.submit(compile_, "step", lo_step))
             t_lower = time.perf_counter() - t0
             out = tuple(j.result() for j in jobs)
-        self.compile_times = {"lower_s": t_lower, "compile_s": time.perf_counter() - t0,
-                              **{f"{k}_done_s": v for k, v in done.items()}}  # fmt: skip
-        self._fns[key] = out
-        return out
+        times = {"lower_s": t_lower, "compile_s": time.perf_counter() - t0,
+                 **{f"{k}_done_s": v for k, v in done.items()}}  # fmt: skip
+        self._fns[key] = (out, times)
+        return out, times
 
     def _segment_fns(self, o: IpmOptions):
         """The two compiled programs of a solve: ``start(Z0, P)`` (the initial states) and
@@ -674,9 +679,9 @@ class IpmSolver:
         an iteration, the batch's statuses read after each (a few bytes: the device stays
         busy with the next dispatch); stopped points are carried unchanged, as in the
         while_loop, so the iterates are those of the one-program driver."""
-        start, pre, stp = self._split_programs(o, Z0, P)
+        start, pre, stp = self._split_programs(o, Z0, P)[0]
         st = start(Z0, P)
-        for it in range(1, o.max_iter + 3):
+        for it in range(1, _max_steps(o) + 1):
             st = stp(st, pre(st, P), P)
             running = bool((np.asarray(st.status) == RUNNING).any())
             if progress is not None and (it % segment == 0 or not running):
@@ -691,12 +696,11 @@ class IpmSolver:
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
         if self.split:
-            self._split_programs(o, Z0, P)
-            return dict(self.compile_times)
+            return dict(self._split_programs(o, Z0, P)[1])
         start, run = self._segment_fns(o)
         t0 = time.perf_counter()
         lo_start = start.lower(Z0, P)
-        lo_run = run.lower(jax.eval_shape(start, Z0, P), P, jnp.asarray(0, jnp.int32))
+        lo_run = run.lower(lo_start.out_info, P, jnp.asarray(0, jnp.int32))
         t_lower = time.perf_counter() - t0
         lo_start.compile()
         lo_run.compile()  # jit's cache is not AOT's: the solve reads the persistent cache
