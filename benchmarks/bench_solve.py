@@ -31,6 +31,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import tempfile
 import time
 from pathlib import Path
 
@@ -89,9 +90,13 @@ def profile(prob, Z0, P, chunk):
     }
 
 
-def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int) -> dict:
+def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int, running=None) -> dict:
     """The pool's figures from the points finished so far (``got``: point -> result; the
-    from-the-guess fields, ``from_ours`` for the warm start, either may be missing yet)."""
+    from-the-guess fields, ``from_ours`` for the warm start, either may be missing yet).
+    ``running`` (point -> seconds its solve from the guess has run, for the points not
+    finished at the deadline) gives the censored bound: the mean time a gait is at least the
+    mean over the finished times and the unfinished ones' times so far, so the pool's rate is
+    at most procs / that mean and our speedup over it at least ours / that rate."""
     warm = {str(i): abs(sols[i].objective - r["from_ours"]["objective"])
             / max(abs(sols[i].objective), 1e-12)
             for i, r in got.items()
@@ -102,11 +107,16 @@ def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int) -> dict:
            for i, r in got.items()
            if r["status"] == "converged" and sols[i].status.word == "converged"}  # fmt: skip
     per_gait = float(np.mean([r["solve_time_s"] for r in got.values()])) if got else np.nan
+    times = [r["solve_time_s"] for r in got.values()] + list((running or {}).values())
+    bound = float(np.mean(times)) if times else np.nan
     return {
         "procs": args.ipopt_procs, "points": sorted(got), "points_asked": n_jobs,
         "results": {str(i): got[i] for i in sorted(got)},
         "pool_wall_s": wall, "mean_solve_s_per_gait": per_gait,
         "pool_gaits_per_s_estimate": args.ipopt_procs / per_gait,
+        "unfinished_running_s": {str(i): t for i, t in sorted((running or {}).items())},
+        "mean_solve_s_lower_bound": bound,
+        "pool_gaits_per_s_upper_bound": args.ipopt_procs / bound,
         "status_agree": float(np.mean([r["status"] == sols[i].status.word
                                        for i, r in got.items()])) if got else None,
         "objective_rel_diff": rel,
@@ -153,7 +163,7 @@ def _ipopt_warm(job):
 def _ipopt_worker(item):
     """One pool item: IPOPT on grid point ``point`` from the generic guess (``z_ours`` None)
     or warm-started at our solution ``z_ours`` (is our point optimal for the reference?)."""
-    point, job, z_ours = item
+    point, job, z_ours, started = item
     s, z0, p = _ipopt_solver(job)
     t0 = time.perf_counter()
     s.warmup(z0, p)
@@ -165,6 +175,7 @@ def _ipopt_worker(item):
         return point, {"from_ours": {"status": w.status.word, "iterations": w.iterations,
                                      "objective": w.objective, "max_violation": w.max_violation,
                                      "solve_time_s": w.solve_time}}  # fmt: skip
+    (Path(started) / str(point)).write_text(repr(time.time()))  # the censored bound's clock
     sol = s.solve(z0, p)
     return point, {"status": sol.status.word, "iterations": sol.iterations,
                    "objective": sol.objective, "max_violation": sol.max_violation,
@@ -329,10 +340,18 @@ def main(argv=None) -> int:
             print(f"IPOPT programs compiled (waited {time.perf_counter() - t_w:.1f} s)", flush=True)
         t3 = time.perf_counter()
         got = {}  # point -> result, written out as each one finishes
+        started = Path(tempfile.mkdtemp(prefix="ipopt-started-"))  # point -> solve start time
+
+        def running():  # the cold solves started and not finished: seconds run so far
+            now = time.time()
+            return {int(f.name): now - float(f.read_text()) for f in started.iterdir()
+                    if int(f.name) not in got or "status" not in got[int(f.name)]}  # fmt: skip
+
         with _cpu_env(), mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
-            items = [(int(i), j, None) for i, j in zip(idx, jobs, strict=True)]
+            items = [(int(i), j, None, str(started)) for i, j in zip(idx, jobs, strict=True)]
             if args.ipopt_from_ours:  # first: short, so every point gets its check
-                items = [(int(i), j, sols[i].z) for i, j in zip(idx, jobs, strict=True)] + items
+                items = [(int(i), j, sols[i].z, str(started))
+                         for i, j in zip(idx, jobs, strict=True)] + items  # fmt: skip
             it = pool.imap_unordered(_ipopt_worker, items)
             for _ in items:
                 left = args.ipopt_deadline - (time.perf_counter() - t3)
@@ -342,6 +361,12 @@ def main(argv=None) -> int:
                     print(f"IPOPT pool: deadline of {args.ipopt_deadline:.0f} s reached, "
                           f"{sum('status' in r for r in got.values())} of {len(jobs)} points "
                           "done from the guess", flush=True)  # fmt: skip
+                    res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3,
+                                                  len(jobs), running())  # fmt: skip
+                    res["speedup_vs_pool_lower_bound"] = (
+                        res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_upper_bound"]
+                    )
+                    out.write_text(json.dumps(res, indent=2, default=str))
                     break
                 got.setdefault(i, {}).update(r)
                 warm_start = "from_ours" in r
@@ -352,6 +377,9 @@ def main(argv=None) -> int:
                 res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3, len(jobs))
                 res["speedup_vs_pool"] = (
                     res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_estimate"]
+                )
+                res["speedup_vs_pool_lower_bound"] = (  # all finished: the bound is the rate
+                    res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_upper_bound"]
                 )
                 out.write_text(json.dumps(res, indent=2, default=str))
     show = {k: v for k, v in res.items() if k not in ("iterations", "objective", "max_violation",
