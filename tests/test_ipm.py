@@ -89,6 +89,24 @@ def test_segmented_driver_same_iterates(prob, batch, ipm_solutions):
         np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)
 
 
+def test_tail_compaction_same_iterates(prob, batch, ipm_solutions):
+    """The split driver with a tail batch of two (IpmSolver(tail=2)): once the NaN point
+    has stopped, the other two go on in a batch of two (gathered, solved, scattered back);
+    the final iterates are the full batch's."""
+    solver, sols = ipm_solutions
+    tail = IpmSolver(prob.nlp, batch[1][0], solver.options, tail=2)
+    assert tail.tail_size(len(batch[0])) == 2
+    tail.compile(*batch, wait_tail=True)  # else the compaction waits for the programs
+    st = tail.solve_states(*batch)
+    it, k = tail.last_tail
+    assert k == 2 and 0 < it < max(s.iterations for s in sols)
+    for b, ref in enumerate(tail.solutions(st)):
+        assert ref.status == sols[b].status and ref.iterations == sols[b].iterations
+        np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="tail"):
+        IpmSolver(prob.nlp, batch[1][0], solver.options, tail=-1)
+
+
 def test_polish_step_is_least_change_feasibility(prob, batch):
     """The feasibility polish (IpmOptions.polish): the step solves the linearised
     constraints J dz = -(c - s) on the equality rows, leaves the multipliers alone, and is

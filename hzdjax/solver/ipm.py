@@ -561,6 +561,14 @@ class IpmSolver:
     ``split`` (None: where the NLP has ``blocks_pre``): the split driver (module docstring);
     False: the one-program driver.
 
+    ``tail`` (split driver, one device): once at most that many points of a chunk are still
+    running, they go on in a batch of that size (gathered, solved, scattered back), so the
+    last slow points of a chunk no longer pay for the whole chunk's width at every
+    iteration. The small batch's programs compile in a background thread during the
+    chunk's solve (or read the persistent cache); the compaction waits for them to be ready
+    and never changes an iterate's arithmetic beyond the batch width (the points are
+    independent). None: ``tail_size`` (on accelerators, chunks of 32 or more); 0: off.
+
     ``devices`` (None: one device, the default one; ``"all"``, N or a list): with more than
     one, a chunk's batch axis is split over them (``jax.shard_map`` over a one-axis Mesh);
     every device runs its own share's while_loop to its own end, with no communication, and
@@ -568,7 +576,7 @@ class IpmSolver:
     the batch it is solved in, so the result equals the one-device run's."""
 
     def __init__(self, nlp: StageNLP, p_example=None, options: IpmOptions = IpmOptions(),
-                 devices=None, split: bool | None = None):  # fmt: skip
+                 devices=None, split: bool | None = None, tail: int | None = None):  # fmt: skip
         self.nlp, self.options = nlp, options
         self.P, self.cl, self.cu = problem_data(nlp)
         self.devices = None if devices is None else resolve_devices(devices)
@@ -576,7 +584,11 @@ class IpmSolver:
         if split and not can:
             raise ValueError("IpmSolver: split=True needs an NLP with blocks_fn and blocks_pre")
         self.split = can if split is None else bool(split)
+        if tail is not None and (isinstance(tail, bool) or not isinstance(tail, int) or tail < 0):
+            raise ValueError(f"IpmSolver: tail must be None or an int >= 0, got {tail!r}")
+        self.tail = tail
         self._fns = {}
+        self.last_tail = None  # (iteration, points) of the last solve's compaction, if any
 
     @property
     def n_devices(self) -> int:
@@ -680,23 +692,89 @@ class IpmSolver:
         busy with the next dispatch); stopped points are carried unchanged, as in the
         while_loop, so the iterates are those of the one-program driver."""
         start, pre, stp = self._split_programs(o, Z0, P)[0]
+        self.last_tail = None
+        T = self.tail_size(Z0.shape[0])
+        small = self._tail_programs(o, Z0[:T], P[:T]) if T else None
         st = start(Z0, P)
         for it in range(1, _max_steps(o) + 1):
             st = stp(st, pre(st, P), P)
-            running = bool((np.asarray(st.status) == RUNNING).any())
-            if progress is not None and (it % segment == 0 or not running):
+            run = np.flatnonzero(np.asarray(st.status) == RUNNING)
+            if progress is not None and (it % segment == 0 or not run.size):
                 progress(jax.tree_util.tree_map(np.asarray, st))
-            if not running:
+            if not run.size:
                 break
+            if small is not None and run.size <= T and small.done():
+                return self._solve_tail(st, P, run, T, small.result()[0], o, it, progress, segment)
         return st
 
-    def compile(self, Z0, P, options: IpmOptions | None = None) -> dict:
+    def tail_size(self, B: int) -> int:
+        """The tail batch for chunks of ``B`` (0: no compaction): ``tail`` if set (and
+        smaller than B), else on an accelerator with one device and B >= 32 the power of
+        two at or above B / 8."""
+        if not self.split or self.n_devices > 1:
+            return 0
+        if self.tail is not None:
+            return self.tail if 0 < self.tail < B else 0
+        if jax.default_backend() == "cpu" or B < 32:
+            return 0
+        return 1 << int(np.ceil(np.log2(B / 8)))
+
+    def _tail_programs(self, o: IpmOptions, Z0, P):
+        """A future of the split programs for the tail batch (``_split_programs``),
+        compiled in one background thread, one shape at a time."""
+        key = (o, "tail", Z0.shape, P.shape)
+        if key not in self._fns:
+            import threading
+            from concurrent.futures import Future
+
+            fut = Future()
+
+            def work():  # a daemon thread: a process that is done does not wait for it
+                try:
+                    fut.set_result(self._split_programs(o, Z0, P))
+                except BaseException as e:  # noqa: BLE001 (given to whoever waits)
+                    fut.set_exception(e)
+
+            threading.Thread(target=work, name="ipm-tail", daemon=True).start()
+            self._fns[key] = fut
+        return self._fns[key]
+
+    def _solve_tail(self, st, P, run, T: int, programs, o: IpmOptions, it0: int, progress,
+                    segment):  # fmt: skip
+        """The running points ``run`` of the batch state ``st`` to their end in the tail
+        batch of ``T`` (padded with copies of the first), scattered back into ``st``."""
+        _, pre, stp = programs
+        k = run.size
+        self.last_tail = (it0, k)
+        idx = jnp.asarray(np.concatenate([run, np.repeat(run[:1], T - k)]))
+        sub = jax.tree_util.tree_map(lambda a: a[idx], st)
+        Ps = P[idx]
+        put = lambda st, sub: jax.tree_util.tree_map(  # noqa: E731
+            lambda a, b: a.at[idx[:k]].set(b[:k]), st, sub)
+        for it in range(it0 + 1, _max_steps(o) + 1):
+            sub = stp(sub, pre(sub, Ps), Ps)
+            running = bool((np.asarray(sub.status[:k]) == RUNNING).any())
+            if progress is not None and (it % segment == 0 or not running):
+                progress(jax.tree_util.tree_map(np.asarray, put(st, sub)))
+            if not running:
+                break
+        return put(st, sub)
+
+    def compile(self, Z0, P, options: IpmOptions | None = None, wait_tail: bool = False) -> dict:
         """Compile the solver for a chunk of this shape ahead of time; returns the seconds
-        spent: ``lower_s`` (tracing and lowering), ``compile_s`` (lowering included)."""
+        spent: ``lower_s`` (tracing and lowering), ``compile_s`` (lowering included). The
+        tail batch's programs (``tail_size``) start compiling in the background;
+        ``wait_tail``: wait for them too (their times under ``tail``)."""
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
         if self.split:
-            return dict(self._split_programs(o, Z0, P)[1])
+            times = dict(self._split_programs(o, Z0, P)[1])
+            T = self.tail_size(Z0.shape[0])
+            if T:  # started here, in the background; waited for only if asked
+                small = self._tail_programs(o, Z0[:T], P[:T])
+                if wait_tail:
+                    times["tail"] = {"batch": T, **small.result()[1]}
+            return times
         start, run = self._segment_fns(o)
         t0 = time.perf_counter()
         lo_start = start.lower(Z0, P)
