@@ -298,10 +298,12 @@ def main(argv=None) -> int:
     # cache (jit's cache is not AOT's)
     sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress, segment=args.progress)
     t_first = time.perf_counter() - t2
-    print(f"first solve {t_first:.1f} s", flush=True)
+    tail_first = solver.last_tail
+    print(f"first solve {t_first:.1f} s (tail compaction: {tail_first})", flush=True)
     if args.repeat:
         t2 = time.perf_counter()
         sols = solver.solve_batch(Z0, P, chunk=chunk)
+        print(f"repeat {time.perf_counter() - t2:.1f} s (tail: {solver.last_tail})", flush=True)
     t_solve = time.perf_counter() - t2
     dev = jax.devices()[0]
     stats = dev.memory_stats() or {}
@@ -314,6 +316,8 @@ def main(argv=None) -> int:
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,
         "wall_with_compile_s": t_compile + (t_solve if args.repeat else t_first),
         "guess_s": t_guess,
+        "tail_batch": solver.tail_size(chunk), "tail_first_call": tail_first,
+        "tail_last_call": solver.last_tail,  # (iteration, points) of the compaction, if any
         "gaits_per_s": B / t_solve,
         "status_counts": {w: words.count(w) for w in sorted(set(words))},
         "iterations": [s.iterations for s in sols],

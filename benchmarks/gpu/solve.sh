@@ -5,14 +5,18 @@ source benchmarks/gpu/env.sh || exit 1
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .ipopt/*.whl || exit 1
 export LD_LIBRARY_PATH=$PWD/.ipopt/lib:$LD_LIBRARY_PATH
 python3 -c "import cyipopt; print('cyipopt', cyipopt.__version__)" || exit 1
-# beside it (spare cores, no memory preallocated): the one-program driver's compile time,
-# for the split driver's (bench_solve's default) to be compared with on the same machine
-# (niced: the IPOPT pool keeps its 16 cores)
-XLA_PYTHON_CLIENT_PREALLOCATE=false HZDJAX_CACHE=/tmp/cc-one nice -n 19 timeout "$(left)" python3 \
-  benchmarks/bench_solve.py --robot digit --tol 1e-4 --hessian-chunk 8 --compile-only \
-  --one-program --out "$OUT/compile-one-program.json" > "$OUT/compile-one-program.log" 2>&1 &
+# ONE=1: beside it (spare cores, no memory preallocated), the one-program driver's compile
+# time, for the split driver's (bench_solve's default) to be compared with on the same
+# machine (niced: the IPOPT pool keeps its 16 cores)
+if [ -n "$ONE" ]; then
+  XLA_PYTHON_CLIENT_PREALLOCATE=false HZDJAX_CACHE=/tmp/cc-one nice -n 19 timeout "$(left)" python3 \
+    benchmarks/bench_solve.py --robot digit --tol 1e-4 --hessian-chunk 8 --compile-only \
+    --one-program --out "$OUT/compile-one-program.json" > "$OUT/compile-one-program.log" 2>&1 &
+fi
+# --repeat: a second solve of the grid, with the tail batch's programs (compiled in the
+# background during the first) ready
 timeout "$(left)" python3 benchmarks/bench_solve.py --robot digit --tol 1e-4 --max-iter 500 \
-  --hessian-chunk 8 --ipopt-procs 16 --ipopt-points 16 --ipopt-deadline "${IPD:-230}" \
+  --hessian-chunk 8 --repeat --ipopt-procs 16 --ipopt-points 16 --ipopt-deadline "${IPD:-230}" \
   --ipopt-from-ours --out "$OUT/bench_solve.json" 2>&1 | tee "$OUT/bench_solve.log" | tail -n 60
 wait
-tail -n 3 "$OUT/compile-one-program.log"
+[ -n "$ONE" ] && tail -n 3 "$OUT/compile-one-program.log"
