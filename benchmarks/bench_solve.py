@@ -314,7 +314,7 @@ def main(argv=None) -> int:
         "device": str(dev.device_kind), "platform": dev.platform,
         "compile_s": t_compile, "lower_s": t_lower, "driver": driver, "compile_times": ct,
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,
-        "wall_with_compile_s": t_compile + (t_solve if args.repeat else t_first),
+        "wall_with_compile_s": t_compile + t_first,  # a cold run: the first call
         "guess_s": t_guess,
         "tail_batch": solver.tail_size(chunk), "tail_first_call": tail_first,
         "tail_last_call": solver.last_tail,  # (iteration, points) of the compaction, if any
