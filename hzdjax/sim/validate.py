@@ -296,6 +296,10 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
     # 2 cores; hzdjax.sim.stand.make_stand_rollout): on a CPU, chunks of CPU_BATCH gaits
     k = min(CPU_BATCH, n) if (step is not None and jax.default_backend() == "cpu") else n
     outs = []
+    if progress is not None:  # the first segment's call compiles the rollout: minutes on a GPU
+        progress(f"{n} gaits x {len(specs)} ({controller}, {duration:.1f} s simulated each, "
+                 f"calls of {SEGMENT_S:.0f} s, {'one batch' if k == n else f'batches of {k}'}"
+                 "); the first call compiles the rollout")  # fmt: skip
     for i in range(0, n, k):
         sel = np.minimum(np.arange(i, i + k), n - 1)  # the last chunk padded: one compile
         keep = min(k, n - i)
@@ -305,7 +309,7 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
             every = max(1, f.segments // 5)
 
             def report(j, n_seg, i=i, keep=keep, t0=t0, every=every):
-                if j % every == 0 or j == n_seg:
+                if j == 1 or j % every == 0 or j == n_seg:
                     sim = j * f.blocks * f.log_every * sx.timestep
                     progress(f"gaits {i + 1}-{i + keep} of {n} x {len(specs)}: {sim:.0f} of "
                              f"{f.physics_steps * sx.timestep:.0f} s simulated, "
