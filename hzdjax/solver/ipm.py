@@ -565,9 +565,10 @@ class IpmSolver:
     running, they go on in a batch of that size (gathered, solved, scattered back), so the
     last slow points of a chunk no longer pay for the whole chunk's width at every
     iteration. The small batch's programs compile in a background thread during the
-    chunk's solve (or read the persistent cache); the compaction waits for them to be ready
-    and never changes an iterate's arithmetic beyond the batch width (the points are
-    independent). None: ``tail_size`` (on accelerators, chunks of 32 or more); 0: off.
+    chunk's solve (or read the persistent cache); until they are ready the chunk goes on at
+    full width (if their compilation fails, to its end). The points are independent, so the
+    compaction changes no iterate beyond the rounding of another batch width. None:
+    ``tail_size`` (on accelerators, chunks of 32 or more); 0: off.
 
     ``devices`` (None: one device, the default one; ``"all"``, N or a list): with more than
     one, a chunk's batch axis is split over them (``jax.shard_map`` over a one-axis Mesh);
@@ -703,7 +704,7 @@ class IpmSolver:
                 progress(jax.tree_util.tree_map(np.asarray, st))
             if not run.size:
                 break
-            if small is not None and run.size <= T and small.done():
+            if small is not None and run.size <= T and small.done() and not small.exception():
                 return self._solve_tail(st, P, run, T, small.result()[0], o, it, progress, segment)
         return st
 
@@ -721,7 +722,7 @@ class IpmSolver:
 
     def _tail_programs(self, o: IpmOptions, Z0, P):
         """A future of the split programs for the tail batch (``_split_programs``),
-        compiled in one background thread, one shape at a time."""
+        compiled in a background thread of their own."""
         key = (o, "tail", Z0.shape, P.shape)
         if key not in self._fns:
             import threading
@@ -749,8 +750,10 @@ class IpmSolver:
         idx = jnp.asarray(np.concatenate([run, np.repeat(run[:1], T - k)]))
         sub = jax.tree_util.tree_map(lambda a: a[idx], st)
         Ps = P[idx]
-        put = lambda st, sub: jax.tree_util.tree_map(  # noqa: E731
-            lambda a, b: a.at[idx[:k]].set(b[:k]), st, sub)
+
+        def put(st, sub):  # the tail's points back into the batch state
+            return jax.tree_util.tree_map(lambda a, b: a.at[idx[:k]].set(b[:k]), st, sub)
+
         for it in range(it0 + 1, _max_steps(o) + 1):
             sub = stp(sub, pre(sub, Ps), Ps)
             running = bool((np.asarray(sub.status[:k]) == RUNNING).any())
