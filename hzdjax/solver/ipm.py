@@ -730,7 +730,7 @@ class IpmSolver:
 
             fut = Future()
 
-            def work():  # a daemon thread: a process that is done does not wait for it
+            def work():  # daemon: exit waits only for XLA compiles already under way
                 try:
                     fut.set_result(self._split_programs(o, Z0, P))
                 except BaseException as e:  # noqa: BLE001 (given to whoever waits)
