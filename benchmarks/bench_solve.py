@@ -351,6 +351,15 @@ def main(argv=None) -> int:
             return {int(f.name): now - float(f.read_text()) for f in started.iterdir()
                     if int(f.name) not in got or "status" not in got[int(f.name)]}  # fmt: skip
 
+        def record(running=None):  # the pool's figures so far, into res and the JSON
+            res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3, len(jobs),
+                                          running)  # fmt: skip
+            res["speedup_vs_pool"] = res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_estimate"]
+            res["speedup_vs_pool_lower_bound"] = (  # with every point finished: the ratio
+                res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_upper_bound"]
+            )
+            out.write_text(json.dumps(res, indent=2, default=str))
+
         with _cpu_env(), mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
             items = [(int(i), j, None, str(started)) for i, j in zip(idx, jobs, strict=True)]
             if args.ipopt_from_ours:  # first: short, so every point gets its check
@@ -365,12 +374,7 @@ def main(argv=None) -> int:
                     print(f"IPOPT pool: deadline of {args.ipopt_deadline:.0f} s reached, "
                           f"{sum('status' in r for r in got.values())} of {len(jobs)} points "
                           "done from the guess", flush=True)  # fmt: skip
-                    res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3,
-                                                  len(jobs), running())  # fmt: skip
-                    res["speedup_vs_pool_lower_bound"] = (
-                        res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_upper_bound"]
-                    )
-                    out.write_text(json.dumps(res, indent=2, default=str))
+                    record(running())
                     break
                 got.setdefault(i, {}).update(r)
                 warm_start = "from_ours" in r
@@ -378,14 +382,7 @@ def main(argv=None) -> int:
                 print(f"  IPOPT point {i}{' from our solution' if warm_start else ''}: "
                       f"{r['status']} in {r['iterations']} iterations, "
                       f"{r['solve_time_s']:.1f} s", flush=True)  # fmt: skip
-                res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3, len(jobs))
-                res["speedup_vs_pool"] = (
-                    res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_estimate"]
-                )
-                res["speedup_vs_pool_lower_bound"] = (  # all finished: the bound is the rate
-                    res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_upper_bound"]
-                )
-                out.write_text(json.dumps(res, indent=2, default=str))
+                record()
     show = {k: v for k, v in res.items() if k not in ("iterations", "objective", "max_violation",
                                                        "targets")}  # fmt: skip
     w = max(len(k) for k in show)

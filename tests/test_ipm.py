@@ -96,7 +96,7 @@ def test_tail_compaction_same_iterates(prob, batch, ipm_solutions):
     solver, sols = ipm_solutions
     tail = IpmSolver(prob.nlp, batch[1][0], solver.options, tail=2)
     assert tail.tail_size(len(batch[0])) == 2
-    tail.compile(*batch, wait_tail=True)  # else the compaction waits for the programs
+    tail.compile(*batch, wait_tail=True)  # else no compaction until the programs are ready
     st = tail.solve_states(*batch)
     it, k = tail.last_tail
     assert k == 2 and 0 < it < max(s.iterations for s in sols)

@@ -697,16 +697,28 @@ class IpmSolver:
         T = self.tail_size(Z0.shape[0])
         small = self._tail_programs(o, Z0[:T], P[:T]) if T else None
         st = start(Z0, P)
+        full, idx, k = None, None, Z0.shape[0]  # full: the batch's state while a tail runs
+
+        def whole(st):  # the batch state, the tail's points (if any) put back
+            if full is None:
+                return st
+            return jax.tree_util.tree_map(lambda a, b: a.at[idx[:k]].set(b[:k]), full, st)
+
         for it in range(1, _max_steps(o) + 1):
             st = stp(st, pre(st, P), P)
-            run = np.flatnonzero(np.asarray(st.status) == RUNNING)
+            run = np.flatnonzero(np.asarray(st.status)[:k] == RUNNING)
             if progress is not None and (it % segment == 0 or not run.size):
-                progress(jax.tree_util.tree_map(np.asarray, st))
+                progress(jax.tree_util.tree_map(np.asarray, whole(st)))
             if not run.size:
                 break
-            if small is not None and run.size <= T and small.done() and not small.exception():
-                return self._solve_tail(st, P, run, T, small.result()[0], o, it, progress, segment)
-        return st
+            if (full is None and small is not None and run.size <= T and small.done()
+                    and not small.exception()):  # fmt: skip
+                # the tail: the running points, padded with copies of the first, go on alone
+                _, pre, stp = small.result()[0]
+                full, k, self.last_tail = st, run.size, (it, run.size)
+                idx = jnp.asarray(np.concatenate([run, np.repeat(run[:1], T - run.size)]))
+                st, P = jax.tree_util.tree_map(lambda a, i=idx: a[i], st), P[idx]
+        return whole(st)
 
     def tail_size(self, B: int) -> int:
         """The tail batch for chunks of ``B`` (0: no compaction): ``tail`` if set (and
@@ -739,29 +751,6 @@ class IpmSolver:
             threading.Thread(target=work, name="ipm-tail", daemon=True).start()
             self._fns[key] = fut
         return self._fns[key]
-
-    def _solve_tail(self, st, P, run, T: int, programs, o: IpmOptions, it0: int, progress,
-                    segment):  # fmt: skip
-        """The running points ``run`` of the batch state ``st`` to their end in the tail
-        batch of ``T`` (padded with copies of the first), scattered back into ``st``."""
-        _, pre, stp = programs
-        k = run.size
-        self.last_tail = (it0, k)
-        idx = jnp.asarray(np.concatenate([run, np.repeat(run[:1], T - k)]))
-        sub = jax.tree_util.tree_map(lambda a: a[idx], st)
-        Ps = P[idx]
-
-        def put(st, sub):  # the tail's points back into the batch state
-            return jax.tree_util.tree_map(lambda a, b: a.at[idx[:k]].set(b[:k]), st, sub)
-
-        for it in range(it0 + 1, _max_steps(o) + 1):
-            sub = stp(sub, pre(sub, Ps), Ps)
-            running = bool((np.asarray(sub.status[:k]) == RUNNING).any())
-            if progress is not None and (it % segment == 0 or not running):
-                progress(jax.tree_util.tree_map(np.asarray, put(st, sub)))
-            if not running:
-                break
-        return put(st, sub)
 
     def compile(self, Z0, P, options: IpmOptions | None = None, wait_tail: bool = False) -> dict:
         """Compile the solver for a chunk of this shape ahead of time; returns the seconds
