@@ -394,18 +394,27 @@ class GaitProblem:
         y_in = jnp.concatenate([Ys[:, o_in : o_in + ps * ni].reshape(K * ps, ni), y_in_N[None]])
         return jax.vmap(lambda w, ye, yi: self._node_derivs(w, p, ye, yi, hessian))(W, y_eq, y_in)
 
+    def _bnd_pre(self, nlp, z, y, sigma, p):
+        """The boundary's nonlinear derivatives (:meth:`_bnd_derivs`: the impact's mass
+        matrix and contact Jacobian differentiated twice) at the NLP's arguments: the
+        second of ``StageNLP.blocks_pre``'s programs."""
+        X, g, _, yb, n_rest, _ = self._block_layout(nlp, z, y)
+        return self._bnd_derivs(X[0], g, yb, p, True, n_rest)
+
     def _blocks(self, nlp, z, y, sigma, p, hessian, pre=None):
-        """All derivative blocks at once: the node derivatives (:meth:`_node_blocks`, or
-        ``pre``, their value computed apart), the cheap interval parts (defects, virtual
-        constraints, cost) in one vmap over stages, the boundary once."""
+        """All derivative blocks at once: the node derivatives (:meth:`_node_blocks`) and
+        the boundary's nonlinear ones (:meth:`_bnd_pre`), or ``pre``, the two computed
+        apart; the cheap interval parts (defects, virtual constraints, cost) in one vmap
+        over stages; the boundary assembled once."""
         from hzdjax.collocation.nlp import StageBlocks
 
         nw, ps, ne, ni = self.lay.size, self.per_stage, self.n_node_eq, self.n_node_ineq
         X, g, Ys, yb, n_rest, o_in = self._block_layout(nlp, z, y)
         K, n_int, theta = nlp.K, self.n_interval, self._split_g(g)[0]
         if pre is None:
-            pre = self._node_blocks(nlp, z, y, sigma, p, hessian)
-        J_eq, J_in, Hn = pre
+            pre = (self._node_blocks(nlp, z, y, sigma, p, hessian),
+                   self._bnd_derivs(X[0], g, yb, p, hessian, n_rest))  # fmt: skip
+        (J_eq, J_in, Hn), bnd = pre
         # stage blocks over w_k = [x_k, link_k, theta]
         links = nlp.links(X, g)
         Wst = jnp.concatenate([X, links, jnp.broadcast_to(theta, (K, theta.shape[0]))], 1)
@@ -444,7 +453,7 @@ class GaitProblem:
         if not hessian:
             H = jnp.zeros((0, 0), z.dtype)
         Hn_N = Hn[-1] if hessian else None
-        Jb, Hb = self._bnd_blocks(X[0], g, yb, p, hessian, J_eq[-1], J_in[-1], Hn_N, n_rest)
+        Jb, Hb = self._bnd_blocks(X[0], g, yb, hessian, J_eq[-1], J_in[-1], Hn_N, n_rest, bnd)
         return StageBlocks(Jc, gf, H, Jb, jnp.zeros(Jb.shape[1], z.dtype), Hb)
 
     def _bnd_index(self):
@@ -457,15 +466,15 @@ class GaitProblem:
                              gN + nw + np.arange(self.n_imp)])  # fmt: skip
         return nl, nx + 1 + np.arange(self.n_alpha), gN + np.arange(nw)
 
-    def _bnd_blocks(self, x0, g, yb, p, hessian, J_eq, J_in, Hn, n_rest):
+    def _bnd_derivs(self, x0, g, yb, p, hessian, n_rest):
+        """Derivatives of the boundary rows other than the final node's own (start, guard,
+        impact, periodicity, impact cone) over the nonlinear variables (Jacobian, and with
+        ``hessian`` the Hessian of their y-weighted sum) and over alpha (Jacobian)."""
         nx = self.per_stage * self.lay.size
         wb = jnp.concatenate([x0, g])
         ne = self.n_node_eq
-        idx_nl, idx_a, idx_N = self._bnd_index()
+        idx_nl, idx_a, _ = self._bnd_index()
         n_ic = yb.shape[0] - ne - n_rest - self.n_cone
-        J = jnp.zeros((yb.shape[0], wb.shape[0]), wb.dtype)
-        J = J.at[:ne, idx_N].set(J_eq)
-        J = J.at[ne + n_rest : ne + n_rest + self.n_cone, idx_N].set(J_in[: self.n_cone])
 
         def rest(v_nl, v_a):
             full = wb.at[idx_nl].set(v_nl).at[idx_a].set(v_a)
@@ -478,8 +487,21 @@ class GaitProblem:
             both = _with_weighted_gradient(lambda v: rest(v, v_a), y_r)
             J_r_nl, H_r = _jacfwd_chunked(both, v_nl, self.config.hessian_chunk)
         else:
-            J_r_nl = jax.jacfwd(rest, argnums=0)(v_nl, v_a)
+            J_r_nl, H_r = jax.jacfwd(rest, argnums=0)(v_nl, v_a), None
         J_r_a = jax.jacfwd(rest, argnums=1)(v_nl, v_a)
+        return J_r_nl, J_r_a, H_r
+
+    def _bnd_blocks(self, x0, g, yb, hessian, J_eq, J_in, Hn, n_rest, bnd):
+        """The boundary blocks from the final node's derivatives and the rest's
+        (:meth:`_bnd_derivs`)."""
+        wb = jnp.concatenate([x0, g])
+        ne = self.n_node_eq
+        idx_nl, idx_a, idx_N = self._bnd_index()
+        n_ic = yb.shape[0] - ne - n_rest - self.n_cone
+        J = jnp.zeros((yb.shape[0], wb.shape[0]), wb.dtype)
+        J = J.at[:ne, idx_N].set(J_eq)
+        J = J.at[ne + n_rest : ne + n_rest + self.n_cone, idx_N].set(J_in[: self.n_cone])
+        J_r_nl, J_r_a, H_r = bnd
         rows = np.concatenate([ne + np.arange(n_rest), yb.shape[0] - n_ic + np.arange(n_ic)])
         J = J.at[rows[:, None], idx_nl[None, :]].set(J_r_nl)
         J = J.at[rows[:, None], idx_a[None, :]].set(J_r_a)
@@ -538,7 +560,7 @@ class GaitProblem:
         return StageNLP(
             K=N, nx=nodes * nw, ng=len(gl), nlink=nw, ntheta=1 + self.n_alpha,
             link_g=link_g, stage_fn=self._stage_fn, bnd_fn=self._bnd_fn, stage_data=d,
-            blocks_fn=self._blocks, blocks_pre=self._node_blocks,
+            blocks_fn=self._blocks, blocks_pre=(self._node_blocks, self._bnd_pre),
             cl_s=cl, cu_s=cu, cl_b=cl_b, cu_b=cu_b, xl=xl, xu=xu, gl=gl, gu=gu,
             objective_scale=float(self.config.objective_scale),
         )  # fmt: skip

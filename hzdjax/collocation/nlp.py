@@ -54,9 +54,10 @@ class StageNLP:
     # and bnd_fn): blocks_fn(nlp, z, y, sigma, p, hessian, pre=None) -> StageBlocks; and
     # optionally the bulk of its work apart, blocks_pre(nlp, z, y, sigma, p) -> pre (the
     # Hessian case), which blocks_fn then takes instead of computing it: solvers compile
-    # the two as programs of their own, in parallel (compile time)
+    # it as a program of its own, in parallel (compile time); a tuple of such callables:
+    # one program each, blocks_fn taking the tuple of their results
     blocks_fn: Callable | None = None
-    blocks_pre: Callable | None = None
+    blocks_pre: Callable | tuple | None = None
     # the factor the solvers multiply the objective by internally (IPOPT's
     # obj_scaling_factor; reported objectives are unscaled): the problem's own statement of
     # its cost's size, so that the reduced Hessian is not lost under the solvers'

@@ -21,9 +21,10 @@ Contract (optimistix style): an immutable :class:`IpmOptions`, ``init`` / ``step
 ``while_loop``, statuses from :class:`~hzdjax.solver.results.Status` per problem.
 ``IpmSolver.solve_batch`` vmaps over targets and initial guesses, in chunks, with one of two
 drivers giving the same iterates: the split driver (the default where the NLP has
-``blocks_pre``) runs the loop on the host, an iteration being two programs, the node
-derivatives (``pre_blocks``: most of the code) and the rest (``split_step``), compiled side by
-side in threads with ``init``'s (compile time is most of a cold run, and XLA compiles a
+``blocks_pre``) runs the loop on the host, an iteration being a few programs, the parts of
+``blocks_pre`` (``pre_blocks``; the gait NLP's: the node derivatives, most of the code, and
+the boundary's) and the rest (``split_step``), compiled side by side in threads with
+``init``'s (compile time is most of a cold run, and XLA compiles a
 program on one core); the one-program driver (``split=False``) vmaps ``run_steps``, two
 programs in all, ``init``'s and the loop's. A point that hits a NaN ends with
 ``non_finite`` and leaves the others untouched. Differences from IPOPT: no restoration
@@ -343,11 +344,22 @@ def raw_blocks(nlp, p, st: IpmState, pre=None) -> StageBlocks:
     return nlp.stage_blocks(st.z, y, w, p, hessian=True, pre=pre)
 
 
-def pre_blocks(nlp, p, st: IpmState):
-    """The bulk of an iteration's derivative work (``StageNLP.blocks_pre``), for the split
-    driver's first program."""
+def pre_parts(nlp) -> tuple:
+    """``StageNLP.blocks_pre`` as a tuple of callables (one program each)."""
+    bp = nlp.blocks_pre
+    return tuple(bp) if isinstance(bp, (tuple, list)) else (bp,)
+
+
+def pre_blocks(nlp, p, st: IpmState, part: int = 0):
+    """Part ``part`` of the bulk of an iteration's derivative work (``StageNLP.blocks_pre``),
+    a program of the split driver's."""
     y, w = _weights(st)
-    return nlp.blocks_pre(nlp, st.z, y, w, p)
+    return pre_parts(nlp)[part](nlp, st.z, y, w, p)
+
+
+def _pre_value(nlp, outs: tuple):
+    """The ``pre`` that ``StageNLP.blocks_fn`` takes, from the parts' results."""
+    return outs if isinstance(nlp.blocks_pre, (tuple, list)) else outs[0]
 
 
 def _prepare(nlp, P0: Problem, st: IpmState, raw: StageBlocks, o: IpmOptions):
@@ -521,12 +533,20 @@ def run_steps(nlp: StageNLP, P: Problem, p, st: IpmState, o: IpmOptions, k) -> I
 
 
 def split_step(nlp: StageNLP, P: Problem, p, st: IpmState, pre, o: IpmOptions) -> IpmState:
-    """The split driver's second program: one iteration from the node blocks ``pre``
-    (:func:`pre_blocks` at ``st``); a point that has stopped keeps its state, as in the
-    vmapped while_loop of :func:`run_steps`."""
-    new = step_from_blocks(nlp, P, p, st, raw_blocks(nlp, p, st, pre), o)
+    """The split driver's last program: one iteration from ``pre``, the results of the
+    :func:`pre_blocks` parts at ``st`` (a tuple); a point that has stopped keeps its state,
+    as in the vmapped while_loop of :func:`run_steps`."""
+    new = step_from_blocks(nlp, P, p, st, raw_blocks(nlp, p, st, _pre_value(nlp, pre)), o)
     done = terminated(st)
     return _strong(jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), st, new))
+
+
+class _Pre(tuple):
+    """The split driver's derivative programs, called as one: ``pre(st, P)`` -> their
+    results (a tuple, what :func:`split_step` takes)."""
+
+    def __call__(self, st, P):
+        return tuple(f(st, P) for f in self)
 
 
 def _max_steps(o: IpmOptions) -> int:
@@ -614,13 +634,14 @@ class IpmSolver:
                        out_shardings=NamedSharding(mesh, Spec("batch")))  # fmt: skip
 
     def _split_programs(self, o: IpmOptions, Z0, P):
-        """The split driver's three programs for these shapes, compiled ahead of time, and
-        the seconds their compilation took (the first time):
-        ``start(Z0, P)``, ``pre(states, P)`` (:func:`pre_blocks`: the node derivatives,
-        most of the code) and ``step(states, pre, P)`` (:func:`split_step`). Each is
+        """The split driver's programs for these shapes, compiled ahead of time, and the
+        seconds their compilation took (the first time): ``start(Z0, P)``, one program
+        per part of ``StageNLP.blocks_pre`` (:func:`pre_blocks`; the gait NLP's: the node
+        derivatives, most of the code, and the boundary's), called together as
+        ``pre(states, P)``, and ``step(states, pre, P)`` (:func:`split_step`). Each is
         compiled in a thread of its own as soon as it is lowered: XLA compiles one program
-        on one core, so the three compile side by side (and beside the next one's
-        tracing), where the one-program driver compiles all of the code on one core."""
+        on one core, so they compile side by side (and beside the next one's tracing),
+        where the one-program driver compiles all of the code on one core."""
         key = (o, "split", Z0.shape, P.shape)
         if key in self._fns:
             return self._fns[key]
@@ -628,7 +649,8 @@ class IpmSolver:
 
         nlp, Pd = self.nlp, self.P
         start = self._batched(lambda z0, p: _strong(init(nlp, Pd, z0, p, o)))
-        pre = self._batched(lambda st, p: pre_blocks(nlp, p, st))
+        pres = [self._batched(lambda st, p, i=i: pre_blocks(nlp, p, st, i))
+                for i in range(len(pre_parts(nlp)))]  # fmt: skip
         stp = self._batched(lambda st, pr, p: split_step(nlp, Pd, p, st, pr, o), batched=3)
         t0 = time.perf_counter()
         done = {}
@@ -638,15 +660,21 @@ class IpmSolver:
             done[name] = time.perf_counter() - t0
             return out
 
-        with ThreadPoolExecutor(3) as ex:
+        names = ["pre"] if len(pres) == 1 else [f"pre{i}" for i in range(len(pres))]
+        with ThreadPoolExecutor(len(pres) + 2) as ex:
             lo_start = start.lower(Z0, P)
             st = lo_start.out_info
-            lo_pre = pre.lower(st, P)
-            jobs = [ex.submit(compile_, "start", lo_start), ex.submit(compile_, "pre", lo_pre)]
-            lo_step = stp.lower(st, lo_pre.out_info, P)
+            jobs = [ex.submit(compile_, "start", lo_start)]
+            infos = []
+            for name, f in zip(names, pres, strict=True):
+                lo = f.lower(st, P)
+                infos.append(lo.out_info)
+                jobs.append(ex.submit(compile_, name, lo))
+            lo_step = stp.lower(st, tuple(infos), P)
             jobs.append(ex.submit(compile_, "step", lo_step))
             t_lower = time.perf_counter() - t0
-            out = tuple(j.result() for j in jobs)
+            res = [j.result() for j in jobs]
+        out = (res[0], _Pre(res[1:-1]), res[-1])
         times = {"lower_s": t_lower, "compile_s": time.perf_counter() - t0,
                  **{f"{k}_done_s": v for k, v in done.items()}}  # fmt: skip
         self._fns[key] = (out, times)

@@ -1,0 +1,13 @@
+# One call, two issue figures that need no solve: the whole-body QP at 1 kHz in a batch of
+# 4096 standing robots (gpu/wbc_timing.sh), then bench_rollout on the carried 11 x 11 library
+# (runs/df: MJX against 16 MuJoCo C processes, the PD controller) with the time left.
+source benchmarks/gpu/env.sh || exit 1
+[ -f runs/df/library.h5 ] || { echo "carry runs/df (the 11 x 11 library)"; exit 1; }
+XLA_FLAGS= timeout $(( $(left) / 2 )) python3 benchmarks/bench_wbc.py --parts timing --batch 4096 \
+  --out "$OUT/bench_wbc_4096.json" 2>&1 | tee "$OUT/bench_wbc_4096.log" | tail -n 20
+L=$(left)
+if [ "$L" -gt 120 ]; then
+  timeout "$L" python3 benchmarks/bench_rollout.py runs/df --steps 20 --procs 16 --segment 3 \
+    --mjx-budget $((L * 2 / 5)) --c-budget $((L / 4)) --out "$OUT/bench_rollout.json" 2>&1 \
+    | tee "$OUT/bench_rollout.log" | tail -n 40
+fi
