@@ -189,3 +189,33 @@ def test_chunked_jacobian_and_hessian_in_one_pass(rng, chunk):
     J, H = _jacfwd_chunked(_with_weighted_gradient(c, y), w, chunk)
     np.testing.assert_allclose(J, jax.jacfwd(c)(w), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(H, jax.hessian(lambda w: y @ c(w))(w), rtol=1e-12, atol=1e-12)
+
+
+def test_foot_gap_row(digit, fivelink, rng):
+    """Digit's node inequalities end with the feet's sideways gap: (y_st - y_sw) - gap for a
+    left stance (the swing foot to the right), from the opt model's kinematics, at the
+    nominal pose and at a pose that swings the right foot across; the default gap is the
+    feet's widths plus 2 cm; a planar robot has no such row; a negative gap is refused."""
+    from hzdjax import model as hm
+    from hzdjax.errors import ConfigError
+
+    prob = GaitProblem(digit, GaitConfig(n_intervals=2))
+    hw = prob.stance.half_width + prob.swing.half_width
+    assert prob.foot_gap == pytest.approx(hw + 0.02)
+    assert prob.n_node_ineq == prob.n_cone + 3
+    p = prob.targets(0.3, 0.6)
+    opt = digit.opt
+    crossed = np.asarray(digit.q_nominal, float).copy()
+    crossed[opt.jnt_qposadr[opt.joint_id("right_hip_roll")]] -= 0.6  # right foot to the left
+    for q in (np.asarray(digit.q_nominal, float), crossed):
+        w = np.zeros(prob.lay.size)
+        w[: prob.lay.n] = q
+        _, ineq = prob._node(jnp.asarray(w), p)
+        pos = hm.all_sites(opt, hm.forward_kinematics(opt, jnp.asarray(q))).pos
+        gap = float(pos[prob.site_st, 1] - pos[prob.site_sw, 1])
+        assert float(ineq[-1]) == pytest.approx(gap - prob.foot_gap, abs=1e-12)
+    assert float(ineq[-1]) < 0  # the crossed pose violates it
+    assert GaitProblem(fivelink, GaitConfig(n_intervals=2)).n_node_ineq == hybrid.n_cone_rows(
+        fivelink, fivelink.contacts["left"]) + 2  # fmt: skip
+    with pytest.raises(ConfigError, match="foot_gap"):
+        GaitProblem(digit, GaitConfig(n_intervals=2, foot_gap=-0.1))

@@ -94,6 +94,11 @@ class GaitConfig:
     # the solvers' internal objective factor (None: OBJECTIVE_SCALE of the cost, filled in
     # at construction, so equal settings give equal configs); reported costs are unscaled
     objective_scale: float | None = None
+    # the least sideways distance (m) between the feet's sites at every node, the swing
+    # foot on its own side of the stance foot (3D robots; None: the two feet's widths plus
+    # 2 cm, 0.10 m on Digit): without it the optimiser swings the foot of long slow steps
+    # through the stance leg, up to 0.64 m across (a third of the 11 x 11 Digit grid)
+    foot_gap: float | None = None
 
     def __post_init__(self):
         if self.scheme not in ("hermite_simpson", "trapezoidal"):
@@ -177,6 +182,14 @@ class GaitProblem:
         self.site_st = opt.site_id(self.stance.site)
         self.site_sw = opt.site_id(self.swing.site)
         self.planar = robot.base == "planar"
+        # the swing foot's side of the stance foot (+1: +y) and the least gap between them
+        self.side = -1.0 if config.stance == "left" else 1.0
+        gap = config.foot_gap
+        if gap is None:
+            gap = self.stance.half_width + self.swing.half_width + 0.02
+        if not (np.isfinite(gap) and gap >= 0):
+            raise ConfigError(None, "foot_gap", f"a distance >= 0 (m), got {gap!r}")
+        self.foot_gap = float(gap)
         self.nlp = self._build_nlp()
 
     # ---- targets ----------------------------------------------------------------------
@@ -196,7 +209,7 @@ class GaitProblem:
     # ---- per-node pieces ------------------------------------------------------------
     def _node(self, w, p):
         """Equality rows (dynamics, contact and loop accelerations) and inequality rows
-        (wrench cone, swing height, clearance) of one node."""
+        (wrench cone, swing height, clearance, on 3D robots the feet's gap) of one node."""
         robot, opt, lay = self.robot, self.robot.opt, self.lay
         q, v, a, u, lc, ll = lay.split(w)
 
@@ -220,8 +233,10 @@ class GaitProblem:
         acc_l = Jl @ a + dJl_v + 2.0 * w_l * (Jl @ v) + w_l**2 * loops.residual
         eq = jnp.concatenate([dyn, acc_c, acc_l])
         cone = hybrid.wrench_cone(lc, self.stance, self.mu)
-        ineq = jnp.concatenate([cone, p_sw[2:3], p_sw[2:3] - p[3]])
-        return eq, ineq
+        rows = [cone, p_sw[2:3], p_sw[2:3] - p[3]]
+        if not self.planar:  # the swing foot stays on its side, foot_gap away
+            rows.append(self.side * (p_sw[1:2] - p_st[1:2]) - self.foot_gap)
+        return eq, jnp.concatenate(rows)
 
     @property
     def n_node_eq(self) -> int:
@@ -230,7 +245,7 @@ class GaitProblem:
 
     @property
     def n_node_ineq(self) -> int:
-        return self.n_cone + 2
+        return self.n_cone + 2 + (0 if self.planar else 1)
 
     def _running_cost(self, w):
         q, v, a, u, lc, ll = self.lay.split(w)
@@ -536,7 +551,7 @@ class GaitProblem:
         cl = np.zeros((N, ncs))
         cu = np.zeros((N, ncs))
         o = nodes * ne + n_def
-        for j in range(nodes):  # inequality rows: cone >= 0, height >= 0, clearance >= 0
+        for j in range(nodes):  # inequality rows: cone, height, clearance (, foot gap) >= 0
             r = o + j * ni
             cu[:, r : r + ni] = INF
             cl[:, r + self.n_cone] = np.where(d[:, 2 + j] > 0, 0.0, -INF)

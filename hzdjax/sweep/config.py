@@ -112,6 +112,9 @@ class Collocation(_Model):
 
 class Limits(_Model):
     torque_scale: StrictFloat = Field(1.0, gt=0)
+    # least sideways distance between the feet (m; 3D robots; default the feet's widths
+    # plus 2 cm, written when resolved): GaitConfig.foot_gap
+    foot_gap: StrictFloat | None = Field(None, ge=0)
 
 
 class Solver(_Model):
@@ -378,7 +381,8 @@ def make_grid(cfg: SweepConfig) -> Grid:
 def resolve_config(cfg: SweepConfig, defaults: dict) -> SweepConfig:
     """``cfg`` with every default filled: the fixed targets not on the grid (``defaults``:
     target -> value), the friction coefficient (``defaults['friction']``), the solver's
-    objective scale (``defaults['objective_scale']``), the continuation
+    objective scale (``defaults['objective_scale']``), the feet's least gap (3D robots,
+    ``defaults['foot_gap']``), the continuation
     seed (the grid centre) and the output folder (absolute)."""
     d = cfg.dump()
     for t in TARGETS:
@@ -388,6 +392,8 @@ def resolve_config(cfg: SweepConfig, defaults: dict) -> SweepConfig:
         d["friction"] = float(defaults["friction"])
     if d["solver"]["objective_scale"] is None:
         d["solver"]["objective_scale"] = float(defaults["objective_scale"])
+    if d["limits"].get("foot_gap") is None and defaults.get("foot_gap") is not None:
+        d["limits"]["foot_gap"] = float(defaults["foot_gap"])
     if d["warm_start"]["mode"] == "continuation" and "seed" not in d["warm_start"]:
         d["warm_start"]["seed"] = [(len(a.points()) - 1) // 2 for a in cfg.grid.values()]
     out = Path(cfg.output) if cfg.output else Path("runs") / cfg.file.stem

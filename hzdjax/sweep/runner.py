@@ -147,11 +147,13 @@ def prepare(cfg: SweepConfig) -> Setup:
         mu=cfg.friction or robot.friction,
         torque_scale=cfg.limits.torque_scale,
         objective_scale=cfg.solver.objective_scale,
+        foot_gap=cfg.limits.foot_gap,
     )
     problem = _memo(_PROBLEMS, (path, gc), lambda: GaitProblem(robot, gc))
     p = np.asarray(problem.targets(1.0, 1.0))
     defaults = {"step_width": problem.nominal_step_width, "clearance": p[3], "friction": gc.mu,
-                "objective_scale": gc.objective_scale}  # fmt: skip
+                "objective_scale": gc.objective_scale,
+                "foot_gap": None if problem.planar else problem.foot_gap}  # fmt: skip
     res = resolve_config(cfg, defaults)
     grid = make_grid(res)
     return Setup(res, robot, problem, grid, make_plan(res, grid))
