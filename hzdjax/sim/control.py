@@ -93,6 +93,7 @@ class ControlParams(NamedTuple):
     kd: jnp.ndarray  # (nu_sim,) (Nm s/rad)
     v_nodes: jnp.ndarray  # (nn, 2) the gait's base velocity (world x, y; m/s) at its nodes
     torso_nodes: jnp.ndarray  # (nn, 3) the gait's base roll, pitch, yaw (rad) at its nodes
+    height_nodes: jnp.ndarray  # (nn, 2) the gait's base height (m) and its rate (m/s)
 
 
 class ControlState(NamedTuple):
@@ -278,11 +279,14 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     opt = robot.opt
     angle = lambda j: q[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * q[:, 0]
     torso_nodes = np.stack([angle("base_roll"), angle("base_pitch"), angle("base_yaw")], 1)
+    iz = opt.jnt_qposadr[opt.joint_id("base_z")] if "base_z" in opt.jnt_names else None
+    height_nodes = np.zeros((q.shape[0], 2)) if iz is None else np.stack([q[:, iz], v[:, iz]], 1)
     return ControlParams(
         alpha=jnp.asarray(alpha), T=jnp.asarray(T), tau_nodes=jnp.asarray(tau_nodes),
         u_nodes=jnp.asarray(np.asarray(gait.u)[:, order]), theta_plus=jnp.asarray(theta[0]),
         theta_minus=jnp.asarray(theta[-1]), kp=jnp.asarray(kp), kd=jnp.asarray(kd),
         v_nodes=jnp.asarray(v_nodes), torso_nodes=jnp.asarray(torso_nodes),
+        height_nodes=jnp.asarray(height_nodes),
     )  # fmt: skip
 
 

@@ -97,6 +97,7 @@ class WbcConfig(NamedTuple):
     kp_track: float = 400.0
     kd_track: float = 40.0
     w_track: float = 1.0
+    w_walk_height: float = 10.0  # walking: the torso's height task (0: none)
     w_qdd: float = 1e-5
     w_tau: float = 1e-3
     w_force: float = 1e-4

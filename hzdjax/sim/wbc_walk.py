@@ -15,7 +15,8 @@ with the swing foot's rows and forces removed::
     J_st qdd + Jdot_st qd = 0          (the stance foot stays flat)
     loop closures, rigid springs       (as standing)
 
-tasks: torso orientation (w_torso; PD towards the gait's torso), the actuated joints
+tasks: torso orientation (w_torso; PD towards the gait's torso), torso height (w_walk_height,
+kp_height / kd_height; towards the gait's base height at tau), the actuated joints
 (w_track; qdd -> d2r + kp_track (r - q) + kd_track (dr - qd)), centroidal angular
 momentum damping (w_momentum); inequalities: the stance corners' friction pyramids and
 torque limits. The torso task outweighs the joints': the stance leg gives way to keep the
@@ -42,6 +43,7 @@ class WalkTarget(NamedTuple):
     q_ref: jnp.ndarray  # (nu,) desired angles of every sim actuator's joint (rad)
     dq_ref: jnp.ndarray  # (nu,)
     ddq_ref: jnp.ndarray  # (nu,)
+    height: jnp.ndarray  # (2,) desired torso height (m) and its rate (m/s), world
 
 
 def walk_qp(w: W.Wbc, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data, t: WalkTarget) -> W.Terms:
@@ -64,6 +66,10 @@ def walk_qp(w: W.Wbc, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data, t: WalkTarget
         (cfg.w_torso, W.Rows(torso.Jr, torso.ar), -cfg.kp_torso * e - cfg.kd_torso * omega),
         (cfg.w_momentum, cen.k, -cfg.kd_momentum * cen.h),
     ]
+    # the torso's height on the gait's (the sim's leaf springs sag under load)
+    z, zd = d.xpos[tb][2], torso.Jp[2] @ d.qvel
+    a_z = cfg.kp_height * (t.height[0] - z) + cfg.kd_height * (t.height[1] - zd)
+    tasks.append((cfg.w_walk_height, W.Rows(torso.Jp[2:3], torso.ap[2:3]), a_z[None]))
     act = jnp.asarray(w.act_dof)
     q, qd = d.qpos[jnp.asarray(w.act_qadr)], d.qvel[act]
     a_joint = t.ddq_ref + cfg.kp_track * (t.q_ref - q) + cfg.kd_track * (t.dq_ref - qd)
@@ -94,10 +100,12 @@ def walk_target(ctl: C.Controller, p: C.ControlParams, stance, tau, dtau, offset
     oi = jnp.asarray(np.maximum(ctl.out_of_act, 0))
     ang = jnp.stack([jnp.interp(tau, p.tau_nodes, p.torso_nodes[:, i]) for i in range(3)])
     flip = jnp.where(right, ctl.mirror_y, 1.0)
+    hz = jnp.stack([jnp.interp(tau, p.tau_nodes, p.height_nodes[:, i]) for i in range(2)])
     return WalkTarget(
         stance=stance, torso_quat=_quat_zyx(flip * ang[2], ang[1], flip * ang[0]),
         q_ref=jnp.where(held, jnp.asarray(ctl.q_hold, r.dtype), r[oi]),
         dq_ref=jnp.where(held, 0.0, dr[oi]), ddq_ref=jnp.where(held, 0.0, ddr[oi]),
+        height=hz,
     )  # fmt: skip
 
 
