@@ -131,6 +131,8 @@ BAD = {
     "unknown_warm_start": (_cfg(warm_start="magic"), "warm_start.mode"),
     "bad_seed": (_cfg(warm_start={"mode": "continuation", "seed": [5, 0]}), "warm_start.seed"),
     "step_width_planar": (_cfg(grid__step_width={"values": [0.1, 0.2]}), "grid.step_width"),
+    "foot_gap_planar": (_cfg(limits__foot_gap=0.1), "limits.foot_gap"),
+    "foot_gap_negative": (_cfg(limits__foot_gap=-0.1), "limits.foot_gap"),
     "yaml_syntax": ("robot: fivelink\ngrid: [\n", "yaml"),
     "not_a_mapping": ("- robot\n", "config"),
     "duplicate_axis": (DUPLICATE_AXIS, "grid.speed"),

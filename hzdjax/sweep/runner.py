@@ -137,6 +137,8 @@ def prepare(cfg: SweepConfig) -> Setup:
     robot = _memo(_ROBOTS, path, lambda: hzdjax.load_robot(path))
     if robot.base == "planar" and "step_width" in cfg.grid:
         raise ConfigError(cfg.file, "grid.step_width", f"{robot.name} is planar: no step width")
+    if robot.base == "planar" and cfg.limits.foot_gap is not None:
+        raise ConfigError(cfg.file, "limits.foot_gap", f"{robot.name} is planar: no foot gap")
     c = cfg.collocation
     gc = GaitConfig(
         n_intervals=c.intervals,
