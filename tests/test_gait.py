@@ -219,3 +219,30 @@ def test_foot_gap_row(digit, fivelink, rng):
         fivelink, fivelink.contacts["left"]) + 2  # fmt: skip
     with pytest.raises(ConfigError, match="foot_gap"):
         GaitProblem(digit, GaitConfig(n_intervals=2, foot_gap=-0.1))
+
+
+def test_touchdown_speed_rows(digit, rng):
+    """limits.touchdown_speed adds 12 boundary inequalities on Digit: the bound minus and
+    plus the swing foot's velocity just before touchdown (its site Jacobian times the final
+    node's v; angular rows times the foot's half-length); off by default; <= 0 refused."""
+    from hzdjax import model as hm
+    from hzdjax.errors import ConfigError
+
+    base = GaitProblem(digit, GaitConfig(n_intervals=2))
+    prob = GaitProblem(digit, GaitConfig(n_intervals=2, touchdown_speed=0.5))
+    assert base.n_td == 0 and prob.n_td == 12
+    assert prob.nlp.ncb == base.nlp.ncb + 12
+    assert np.all(np.isinf(prob.nlp.cu_b[-12:])) and np.all(prob.nlp.cl_b[-12:] == 0)
+    x0 = jnp.zeros(prob.per_stage * prob.lay.size)
+    theta_n = 1 + prob.n_alpha
+    q, v = np.asarray(digit.q_nominal, float), rng.normal(size=prob.lay.n)
+    wN = np.zeros(prob.lay.size)
+    wN[: prob.lay.n], wN[prob.lay.n : 2 * prob.lay.n] = q, v
+    g = np.concatenate([[0.5], np.zeros(theta_n - 1), wN, np.zeros(prob.n_imp)])
+    _, ic = prob._bnd_rest(x0, jnp.asarray(g), prob.targets(0.3, 0.6))
+    s = hm.all_sites(digit.opt, hm.forward_kinematics(digit.opt, jnp.asarray(q)))
+    v_td = np.array(s.jac[prob.site_sw][prob.rows_sw] @ v)
+    v_td[3:] *= prob.swing.half_length
+    np.testing.assert_allclose(ic[-12:], np.concatenate([0.5 - v_td, 0.5 + v_td]), atol=1e-12)
+    with pytest.raises(ConfigError, match="touchdown_speed"):
+        GaitProblem(digit, GaitConfig(n_intervals=2, touchdown_speed=0.0))

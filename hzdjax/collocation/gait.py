@@ -99,6 +99,10 @@ class GaitConfig:
     # 2 cm, 0.10 m on Digit): without it the optimiser swings the foot of long slow steps
     # through the stance leg, up to 0.64 m across (a third of the 11 x 11 Digit grid)
     foot_gap: float | None = None
+    # a bound (m/s) on each component of the swing foot's velocity just before touchdown
+    # (linear, and angular times the foot's half-length): a softer landing than the rigid
+    # impact the NLP otherwise allows for free; None: no bound
+    touchdown_speed: float | None = None
 
     def __post_init__(self):
         if self.scheme not in ("hermite_simpson", "trapezoidal"):
@@ -190,6 +194,10 @@ class GaitProblem:
         if not (np.isfinite(gap) and gap >= 0):
             raise ConfigError(None, "foot_gap", f"a distance >= 0 (m), got {gap!r}")
         self.foot_gap = float(gap)
+        vt = config.touchdown_speed
+        if vt is not None and not (np.isfinite(vt) and vt > 0):
+            raise ConfigError(None, "touchdown_speed", f"a speed > 0 (m/s), got {vt!r}")
+        self.n_td = 0 if vt is None else 2 * len(self.rows_sw)
         self.nlp = self._build_nlp()
 
     # ---- targets ----------------------------------------------------------------------
@@ -303,7 +311,7 @@ class GaitProblem:
 
     def _bnd_rest(self, x0, g, p):
         """Boundary rows other than the final node's own: start, guard, impact, periodicity,
-        speed (equalities) and the impulse cone (inequalities)."""
+        speed (equalities) and the impulse cone and the landing speed (inequalities)."""
         robot, opt, lay = self.robot, self.robot.opt, self.lay
         theta, wN, Lam = self._split_g(g)
         T, alpha = self._theta(theta)
@@ -345,6 +353,12 @@ class GaitProblem:
         rest = jnp.concatenate([pin, y0, dy0, vc_N, *guard, imp, period,
                                 (T * speed - L)[None]])  # fmt: skip
         imp_cone = hybrid.wrench_cone(Lam[: len(self.rows_sw)], self.swing, self.mu)
+        if self.n_td:  # the landing: |J_sw v-| per component within touchdown_speed
+            v_td = sN.jac[self.site_sw][self.rows_sw] @ vN
+            if self.swing.type == "flat":  # [linear (3), angular (3)]: the angular at the toe
+                v_td = v_td * jnp.asarray([1.0] * 3 + [self.swing.half_length] * 3, vN.dtype)
+            vt = self.config.touchdown_speed
+            imp_cone = jnp.concatenate([imp_cone, vt - v_td, vt + v_td])
         return rest, imp_cone
 
     # ---- derivatives by structure ----------------------------------------------------
@@ -391,7 +405,8 @@ class GaitProblem:
         between its node equalities and its cones, the stage rows' first inequality)."""
         K = nlp.K
         X, g = nlp.split(z)
-        n_rest = nlp.ncb - self.n_node_eq - self.n_cone - hybrid.n_cone_rows(self.robot, self.swing)
+        n_rest = (nlp.ncb - self.n_node_eq - self.n_cone
+                  - hybrid.n_cone_rows(self.robot, self.swing) - self.n_td)  # fmt: skip
         o_in = self.per_stage * self.n_node_eq + self.n_interval
         return X, g, y[: K * nlp.ncs].reshape(K, nlp.ncs), y[K * nlp.ncs :], n_rest, o_in
 
@@ -561,7 +576,7 @@ class GaitProblem:
         g0 = jnp.zeros(1 + self.n_alpha + nw + self.n_imp)
         _, b = jax.eval_shape(self._bnd_fn, x0, g0, jnp.zeros(4))
         ncb = b.shape[0]
-        n_ineq_b = self.n_cone + hybrid.n_cone_rows(robot, self.swing)
+        n_ineq_b = self.n_cone + hybrid.n_cone_rows(robot, self.swing) + self.n_td
         cl_b, cu_b = np.zeros(ncb), np.zeros(ncb)
         cu_b[ncb - n_ineq_b :] = INF
         xl1, xu1 = self._node_bounds()

@@ -115,6 +115,8 @@ class Limits(_Model):
     # least sideways distance between the feet (m; 3D robots; default the feet's widths
     # plus 2 cm, written when resolved): GaitConfig.foot_gap
     foot_gap: StrictFloat | None = Field(None, ge=0)
+    # bound (m/s) on the swing foot's velocity components at touchdown (GaitConfig)
+    touchdown_speed: StrictFloat | None = Field(None, gt=0)
 
 
 class Solver(_Model):

@@ -150,6 +150,7 @@ def prepare(cfg: SweepConfig) -> Setup:
         torque_scale=cfg.limits.torque_scale,
         objective_scale=cfg.solver.objective_scale,
         foot_gap=cfg.limits.foot_gap,
+        touchdown_speed=cfg.limits.touchdown_speed,
     )
     problem = _memo(_PROBLEMS, (path, gc), lambda: GaitProblem(robot, gc))
     p = np.asarray(problem.targets(1.0, 1.0))
