@@ -3,8 +3,7 @@
 # (runs/df: MJX against 16 MuJoCo C processes, the PD controller) with the time left.
 source benchmarks/gpu/env.sh || exit 1
 [ -f runs/df/library.h5 ] || { echo "carry runs/df (the 11 x 11 library)"; exit 1; }
-XLA_FLAGS= timeout $(( $(left) / 2 )) python3 benchmarks/bench_wbc.py --parts timing --batch 4096 \
-  --out "$OUT/bench_wbc_4096.json" 2>&1 | tee "$OUT/bench_wbc_4096.log" | tail -n 20
+BUDGET=$(( $(left) / 2 )) bash benchmarks/gpu/wbc_timing.sh
 L=$(left)
 if [ "$L" -gt 120 ]; then
   timeout "$L" python3 benchmarks/bench_rollout.py runs/df --steps 20 --procs 16 --segment 3 \

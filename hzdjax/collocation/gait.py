@@ -330,10 +330,9 @@ class GaitProblem:
         vc_N = T**2 * aN[self.out_idx] - bz.bezier(alpha, 1.0, 2)
         # end: guard (swing foot on the ground), step length and width, foot flat, no yaw
         p_sw, R_sw = sN.pos[self.site_sw], sN.mat[self.site_sw]
-        side = -1.0 if self.config.stance == "left" else 1.0
         guard = [p_sw[2:3], p_sw[0:1] - L]
         if not self.planar:
-            guard.append(p_sw[1:2] - side * W)
+            guard.append(p_sw[1:2] - self.side * W)
         if self.swing.type == "flat":
             guard.append(jnp.stack([R_sw[0, 2], R_sw[1, 2], R_sw[1, 0]]))
         # impact: M (v+ - v-) = J^T Lambda, J v+ = 0, with v+ the relabelled start velocity

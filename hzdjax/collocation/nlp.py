@@ -52,12 +52,12 @@ class StageNLP:
     gu: np.ndarray
     # optional structure-aware derivatives, same result as the default (jax on stage_fn
     # and bnd_fn): blocks_fn(nlp, z, y, sigma, p, hessian, pre=None) -> StageBlocks; and
-    # optionally the bulk of its work apart, blocks_pre(nlp, z, y, sigma, p) -> pre (the
-    # Hessian case), which blocks_fn then takes instead of computing it: solvers compile
-    # it as a program of its own, in parallel (compile time); a tuple of such callables:
-    # one program each, blocks_fn taking the tuple of their results
+    # optionally the bulk of its work apart, blocks_pre: a tuple of callables
+    # (nlp, z, y, sigma, p) -> part (the Hessian case), whose results blocks_fn then takes
+    # as ``pre`` (the tuple) instead of computing them: solvers compile each as a program
+    # of its own, in parallel (compile time)
     blocks_fn: Callable | None = None
-    blocks_pre: Callable | tuple | None = None
+    blocks_pre: tuple | None = None
     # the factor the solvers multiply the objective by internally (IPOPT's
     # obj_scaling_factor; reported objectives are unscaled): the problem's own statement of
     # its cost's size, so that the reduced Hessian is not lost under the solvers'

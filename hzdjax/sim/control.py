@@ -277,10 +277,9 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     v_nodes = np.stack([v[:, 0], v[:, 1] if robot.base != "planar" else 0.0 * v[:, 0]], 1)
     q = np.asarray(gait.q)
     opt = robot.opt
-    angle = lambda j: q[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * q[:, 0]
-    torso_nodes = np.stack([angle("base_roll"), angle("base_pitch"), angle("base_yaw")], 1)
-    iz = opt.jnt_qposadr[opt.joint_id("base_z")] if "base_z" in opt.jnt_names else None
-    height_nodes = np.zeros((q.shape[0], 2)) if iz is None else np.stack([q[:, iz], v[:, iz]], 1)
+    col = lambda a, j: a[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * a[:, 0]
+    torso_nodes = np.stack([col(q, "base_roll"), col(q, "base_pitch"), col(q, "base_yaw")], 1)
+    height_nodes = np.stack([col(q, "base_z"), col(v, "base_z")], 1)
     return ControlParams(
         alpha=jnp.asarray(alpha), T=jnp.asarray(T), tau_nodes=jnp.asarray(tau_nodes),
         u_nodes=jnp.asarray(np.asarray(gait.u)[:, order]), theta_plus=jnp.asarray(theta[0]),

@@ -344,22 +344,11 @@ def raw_blocks(nlp, p, st: IpmState, pre=None) -> StageBlocks:
     return nlp.stage_blocks(st.z, y, w, p, hessian=True, pre=pre)
 
 
-def pre_parts(nlp) -> tuple:
-    """``StageNLP.blocks_pre`` as a tuple of callables (one program each)."""
-    bp = nlp.blocks_pre
-    return tuple(bp) if isinstance(bp, (tuple, list)) else (bp,)
-
-
 def pre_blocks(nlp, p, st: IpmState, part: int = 0):
     """Part ``part`` of the bulk of an iteration's derivative work (``StageNLP.blocks_pre``),
     a program of the split driver's."""
     y, w = _weights(st)
-    return pre_parts(nlp)[part](nlp, st.z, y, w, p)
-
-
-def _pre_value(nlp, outs: tuple):
-    """The ``pre`` that ``StageNLP.blocks_fn`` takes, from the parts' results."""
-    return outs if isinstance(nlp.blocks_pre, (tuple, list)) else outs[0]
+    return nlp.blocks_pre[part](nlp, st.z, y, w, p)
 
 
 def _prepare(nlp, P0: Problem, st: IpmState, raw: StageBlocks, o: IpmOptions):
@@ -536,7 +525,7 @@ def split_step(nlp: StageNLP, P: Problem, p, st: IpmState, pre, o: IpmOptions) -
     """The split driver's last program: one iteration from ``pre``, the results of the
     :func:`pre_blocks` parts at ``st`` (a tuple); a point that has stopped keeps its state,
     as in the vmapped while_loop of :func:`run_steps`."""
-    new = step_from_blocks(nlp, P, p, st, raw_blocks(nlp, p, st, _pre_value(nlp, pre)), o)
+    new = step_from_blocks(nlp, P, p, st, raw_blocks(nlp, p, st, pre), o)
     done = terminated(st)
     return _strong(jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), st, new))
 
@@ -601,7 +590,7 @@ class IpmSolver:
         self.nlp, self.options = nlp, options
         self.P, self.cl, self.cu = problem_data(nlp)
         self.devices = None if devices is None else resolve_devices(devices)
-        can = nlp.blocks_fn is not None and nlp.blocks_pre is not None
+        can = nlp.blocks_fn is not None and bool(nlp.blocks_pre)
         if split and not can:
             raise ValueError("IpmSolver: split=True needs an NLP with blocks_fn and blocks_pre")
         self.split = can if split is None else bool(split)
@@ -650,7 +639,7 @@ class IpmSolver:
         nlp, Pd = self.nlp, self.P
         start = self._batched(lambda z0, p: _strong(init(nlp, Pd, z0, p, o)))
         pres = [self._batched(lambda st, p, i=i: pre_blocks(nlp, p, st, i))
-                for i in range(len(pre_parts(nlp)))]  # fmt: skip
+                for i in range(len(nlp.blocks_pre))]  # fmt: skip
         stp = self._batched(lambda st, pr, p: split_step(nlp, Pd, p, st, pr, o), batched=3)
         t0 = time.perf_counter()
         done = {}
@@ -660,7 +649,7 @@ class IpmSolver:
             done[name] = time.perf_counter() - t0
             return out
 
-        names = ["pre"] if len(pres) == 1 else [f"pre{i}" for i in range(len(pres))]
+        names = [f"pre{i}" for i in range(len(pres))]
         with ThreadPoolExecutor(len(pres) + 2) as ex:
             lo_start = start.lower(Z0, P)
             st = lo_start.out_info
