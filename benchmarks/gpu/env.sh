@@ -19,7 +19,7 @@ library() {  # the 11 x 11 library in runs/df: solved here (cold cache) if not c
   local t0=$SECONDS
   hz sweep sweeps/digit_forward.yaml --out runs/df 2>&1 | tee "$OUT/sweep.log" | tail -n 20
   echo "sweep wall $((SECONDS - t0)) s" | tee -a "$OUT/sweep.log"
-  cp runs/df/library.h5 runs/df/summary.csv "$OUT/"
+  cp runs/df/library.h5 runs/df/summary.csv runs/df/config.resolved.yaml "$OUT/"
 }
 start_wbc() {  # the WBC validation in its own process session (outlives a time-limited call)
   [ -f runs/wbc.pid ] && return 0
