@@ -123,6 +123,7 @@ def _cmd_validate(args) -> int:
     v = validate(args.dir, steps=args.steps, perturbations=perts, phase=args.phase,
                  controller=args.controller, placement_gain=args.placement_gain,
                  placement_integral=args.placement_integral,
+                 placement_law=args.placement_law,
                  progress=lambda line: print(line, flush=True))  # fmt: skip
     rate = f"{100 * v.pass_rate:.1f} %" if v.rows else "n/a"
     n_pass = sum(r["passed"] for r in v.rows)
@@ -263,6 +264,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="integral action of the placement on the speed: each touchdown adds "
                    "K times the step's mean speed error to the velocity it acts on "
                    "(default 0 for pd, 0.5 for wbc)")  # fmt: skip
+    v.add_argument("--placement-law", choices=("velocity", "lip"), default="velocity",
+                   help="velocity: the foot placed --placement-gain times the velocity error "
+                   "further; lip: the inverted pendulum's deadbeat gain on the error "
+                   "predicted to the touchdown (on when --placement-gain > 0)")  # fmt: skip
     v.set_defaults(func=_cmd_validate)
     m = sub.add_parser("simulate", help="walk a speed schedule by switching library gaits, "
                        "or stand under pushes (--scenario stand)")  # fmt: skip

@@ -151,6 +151,7 @@ def test_controller_jit_vmap(sx_state, params_state, start):
         qvel=jnp.asarray(start.qvel + 0.1 * rng.standard_normal((n, len(start.qvel)))),
         foot_force=jnp.asarray(rng.uniform(0.0, 300.0, (n, 2))),
         foot_x=jnp.asarray(rng.uniform(-0.4, 0.4, (n, 2))),
+        foot_y=jnp.zeros((n, 2)),
     )
     cs = initial_control_state()
     f = jax.jit(jax.vmap(lambda s: control(sx_state.ctl, params_state, cs, s)))
@@ -441,6 +442,66 @@ def test_placement_integral_action(digit):
     dp = np.array([k * float(new.v_bias) * tau, 0.0])
     np.testing.assert_allclose(np.asarray(off), C.placement_map(digit) @ dp, atol=1e-12)
     assert dp[0] < 0  # slow: the swing foot lands shorter
+
+
+def test_lip_placement_is_deadbeat():
+    """lip_placement on the linear inverted pendulum it is derived from: the foot placed by
+    it relative to the base at touchdown (so off the gait's landing point by the base's
+    error plus it) zeroes the velocity error one step later and both errors two steps later
+    (H-LIP's deadbeat step-to-step gain), and computed mid-step (the errors predicted to the
+    touchdown) it gives the placement of the touchdown."""
+    from hzdjax.sim.control import lip_placement
+
+    lam, T, t_left = 3.2, 0.8, 0.3
+
+    def flow(t):
+        c, s = np.cosh(lam * t), np.sinh(lam * t)
+        return np.array([[c, s / lam], [lam * s, c]])
+
+    place = lambda e, t: float(lip_placement(jnp.asarray(e[0]), jnp.asarray(e[1]), lam, T, t))
+    for e in np.random.default_rng(0).normal(0.0, [0.05, 0.2], (5, 2)):
+        e_td = flow(t_left) @ e
+        assert place(e, t_left) == pytest.approx(place(e_td, 0.0), abs=1e-12)
+        e1 = flow(T) @ (e_td - [e_td[0] + place(e_td, 0.0), 0.0])
+        assert abs(e1[1]) < 1e-12 and abs(e1[0]) > 1e-4
+        e2 = flow(T) @ (e1 - [e1[0] + place(e1, 0.0), 0.0])
+        np.testing.assert_allclose(e2, 0.0, atol=1e-12)
+    assert place([0.0, 0.0], t_left) == 0.0
+
+
+def test_lip_placement_law_wiring(digit):
+    """ControlConfig(placement_law="lip"): the errors of the base relative to the stance
+    foot (position, velocity) against the gait's at the phase, mirrored in y on right
+    stance, through lip_placement and the placement map, phased in by tau."""
+    from hzdjax.errors import ConfigError
+    from hzdjax.sim import control as C
+
+    tau, T, lam = 0.4, 0.6, 3.1
+    ctl = C.make_controller(digit, ControlConfig(placement_gain=0.3, placement_law="lip"))
+    nn = 3
+    p = SimpleNamespace(tau_nodes=jnp.linspace(0, 1, nn), T=jnp.asarray(T),
+                        lip_lambda=jnp.asarray(lam),
+                        v_nodes=jnp.tile(jnp.array([0.6, -0.1]), (nn, 1)),
+                        p_nodes=jnp.tile(jnp.array([0.02, 0.09]), (nn, 1)))  # fmt: skip
+    G = C.placement_map(digit)
+    for stance, flip in ((C.LEFT, 1.0), (C.RIGHT, -1.0)):
+        st = C.ControlState(jnp.zeros(()), jnp.asarray(stance), jnp.asarray(0))
+        foot = np.array([[0.3, 0.1], [0.5, -0.1]])[stance]  # the stance foot's x, y
+        qpos, qvel = np.zeros(digit.sim_mj.nq), np.zeros(digit.sim_mj.nv)
+        qpos[:2] = foot + [0.05, flip * 0.12]
+        qvel[:2] = [0.7, flip * -0.05]
+        feet = dict(foot_x=jnp.array([0.3, 0.5]), foot_y=jnp.array([0.1, -0.1]))
+        s = SimpleNamespace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel), **feet)
+        off, _ = C._placement(ctl, p, st, s, tau, 1.0)
+        dp = [float(C.lip_placement(e_p, e_v, lam, T, (1 - tau) * T))
+              for e_p, e_v in ((0.03, 0.1), (0.03, 0.05))]  # fmt: skip
+        np.testing.assert_allclose(np.asarray(off), G @ (np.array(dp) * tau), atol=1e-12)
+        qpos[:2], qvel[:2] = foot + [0.02, flip * 0.09], [0.6, flip * -0.1]  # on the gait
+        s.qpos, s.qvel = jnp.asarray(qpos), jnp.asarray(qvel)
+        off, _ = C._placement(ctl, p, st, s, tau, 1.0)
+        assert np.abs(np.asarray(off)).max() < 1e-12
+    with pytest.raises(ConfigError, match="placement_law"):
+        C.make_controller(digit, ControlConfig(placement_law="capture"))
 
 
 def test_torso_map_turns_the_torso(digit):

@@ -146,6 +146,15 @@ def test_bad_placement_exits_2(tmp_path, flag, value, capsys):
     assert not (tmp_path / "validation_wbc.csv").exists()
 
 
+def test_bad_placement_law(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:  # argparse's choices
+        cli.main(["validate", str(tmp_path), "--placement-law", "capture"])
+    assert e.value.code == 2 and "capture" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="--placement-law"):
+        validate(tmp_path, placement_law="capture")
+    assert not (tmp_path / VALIDATION).exists()
+
+
 def test_parse_perturbation():
     assert parse_perturbation("none").kw == {}
     assert parse_perturbation(PUSH).kw == {

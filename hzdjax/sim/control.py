@@ -78,6 +78,9 @@ class ControlConfig(NamedTuple):
     # bias the placement acts on; 0: off; needs placement_gain > 0), see :func:`_placement`
     torso_gain: float = 0.0  # torso roll/pitch error fed back through the stance hip (0: off,
     # 1: the whole error; free-floating bases only), see :func:`torso_map`
+    placement_law: str = "velocity"  # "velocity": dp = placement_gain (v - v_gait); "lip":
+    # the linear inverted pendulum's deadbeat step-to-step law on the predicted end-of-step
+    # position and velocity errors (placement_gain > 0 switches it on), see :func:`_placement`
 
 
 class ControlParams(NamedTuple):
@@ -94,6 +97,8 @@ class ControlParams(NamedTuple):
     v_nodes: jnp.ndarray  # (nn, 2) the gait's base velocity (world x, y; m/s) at its nodes
     torso_nodes: jnp.ndarray  # (nn, 3) the gait's base roll, pitch, yaw (rad) at its nodes
     height_nodes: jnp.ndarray  # (nn, 2) the gait's base height (m) and its rate (m/s)
+    p_nodes: jnp.ndarray  # (nn, 2) the gait's base x, y relative to the stance foot (m)
+    lip_lambda: jnp.ndarray  # () sqrt(g / h), h the gait's mean base height over the foot (1/s)
 
 
 class ControlState(NamedTuple):
@@ -112,6 +117,7 @@ class Sensed(NamedTuple):
     qvel: jnp.ndarray  # (nv_sim,)
     foot_force: jnp.ndarray  # (2,) normal force on the left, right foot (N)
     foot_x: jnp.ndarray  # (2,) world x of the left, right foot sites (m)
+    foot_y: jnp.ndarray  # (2,) world y of the left, right foot sites (m)
 
 
 class ControlInfo(NamedTuple):
@@ -142,12 +148,16 @@ class Controller:
     placement: np.ndarray  # (nu, 2) output offset per swing-foot displacement (x, y), left stance
     mirror_y: float  # -1: the mirror flips world y (right stance seen as left), else 1
     torso: np.ndarray  # (nu, 2) stance-hip output change per torso (roll, pitch) change
+    lateral: bool  # the base moves sideways (free base; planar robots: x only)
 
 
 def make_controller(robot: Robot, config: ControlConfig | None = None) -> Controller:
     config = config or ControlConfig()
     if config.phase not in ("time", "state"):
         raise ConfigError(None, "phase", f"expected 'time' or 'state', got {config.phase!r}")
+    if config.placement_law not in ("velocity", "lip"):
+        got = config.placement_law
+        raise ConfigError(None, "placement_law", f"expected 'velocity' or 'lip', got {got!r}")
     if config.torso_gain != 0.0 and robot.base != "free":
         raise ConfigError(None, "torso_gain", "torso feedback needs a free-floating base")
     m, opt = robot.sim_mj, robot.opt
@@ -173,6 +183,7 @@ def make_controller(robot: Robot, config: ControlConfig | None = None) -> Contro
         damping=m.dof_damping[dadr].copy(), frictionloss=m.dof_frictionloss[dadr].copy(),
         placement=placement_map(robot), mirror_y=-1.0 if flips_y else 1.0,
         torso=torso_map(robot) if robot.base == "free" else np.zeros((len(out_names), 2)),
+        lateral=robot.base != "planar",
     )  # fmt: skip
 
 
@@ -225,12 +236,20 @@ def torso_map(robot: Robot) -> np.ndarray:
     return _one_joint_per_axis(dbase[[5, 4]], stance, 2)  # roll, pitch
 
 
+def _base_rel_nodes(prob, gait) -> np.ndarray:
+    """(nn, 3) base position minus the stance foot's (site) at every node (opt model; the
+    base's y and z are 0 where the robot has no such coordinate)."""
+    opt = prob.robot.opt
+    site = lambda q: hm.all_sites(opt, hm.forward_kinematics(opt, q)).pos[prob.site_st]
+    foot = np.asarray(jax.jit(jax.vmap(site))(jnp.asarray(gait.q)))
+    q = np.asarray(gait.q)
+    col = lambda j: q[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * q[:, 0]
+    return np.stack([col("base_x"), col("base_y"), col("base_z")], 1) - foot
+
+
 def _theta_nodes(prob, gait) -> np.ndarray:
     """theta = base x - stance-foot x at every node (opt model)."""
-    opt = prob.robot.opt
-    x = lambda q: hm.all_sites(opt, hm.forward_kinematics(opt, q)).pos[prob.site_st, 0]
-    foot_x = jax.jit(jax.vmap(x))(jnp.asarray(gait.q))
-    return np.asarray(gait.q[:, 0]) - np.asarray(foot_x)
+    return _base_rel_nodes(prob, gait)[:, 0]
 
 
 class StatePhase(NamedTuple):
@@ -266,7 +285,8 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     _check_outputs(robot, prob)
     order = _output_order(robot, prob)  # gait output row of each actuator
     T = float(gait.T)
-    theta = _theta_nodes(prob, gait)
+    rel = _base_rel_nodes(prob, gait)
+    theta = rel[:, 0]
     if ctl.config.phase == "state":
         sp = state_phase(prob, gait)
         alpha, tau_nodes = sp.alpha[order], sp.tau_nodes
@@ -280,12 +300,17 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     col = lambda a, j: a[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * a[:, 0]
     torso_nodes = np.stack([col(q, "base_roll"), col(q, "base_pitch"), col(q, "base_yaw")], 1)
     height_nodes = np.stack([col(q, "base_z"), col(v, "base_z")], 1)
+    g = float(np.linalg.norm(np.asarray(opt.gravity)))
+    h = float(np.mean(rel[:, 2]))  # the pendulum's length: the base over the stance foot
+    if not h > 0:
+        raise ConfigError(None, "gait", f"the base is not above the stance foot (mean {h:.3g} m)")
     return ControlParams(
         alpha=jnp.asarray(alpha), T=jnp.asarray(T), tau_nodes=jnp.asarray(tau_nodes),
         u_nodes=jnp.asarray(np.asarray(gait.u)[:, order]), theta_plus=jnp.asarray(theta[0]),
         theta_minus=jnp.asarray(theta[-1]), kp=jnp.asarray(kp), kd=jnp.asarray(kd),
         v_nodes=jnp.asarray(v_nodes), torso_nodes=jnp.asarray(torso_nodes),
-        height_nodes=jnp.asarray(height_nodes),
+        height_nodes=jnp.asarray(height_nodes), p_nodes=jnp.asarray(rel[:, :2]),
+        lip_lambda=jnp.asarray(np.sqrt(g / h)),
     )  # fmt: skip
 
 
@@ -386,22 +411,53 @@ def detect_touchdown(ctl: Controller, p: ControlParams, st: ControlState, s: Sen
 
 
 def _placement(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed, tau, dtau):
-    """Swing-foot placement (Raibert-style): the foot lands dp = k (v - v_gait(tau) + b)
-    further along the base velocity error, k = ``placement_gain``, phased in linearly over
-    the step (no jump at touchdown); outputs offset by ``placement @ dp`` in the gait's
-    labelling (right stance: the error seen in the mirrored world). b = (v_bias, 0): the
-    integral action (``placement_integral``; zero when off), the sum of the past steps'
-    mean speed errors times that gain: the proportional placement alone leaves a steady
-    speed error (the sim's springs and friction differ from the opt model)."""
-    k = ctl.config.placement_gain
-    if k == 0.0:
+    """Swing-foot placement: the foot lands dp further (x, y; right stance: seen in the
+    mirrored world), phased in linearly over the step (no jump at touchdown); outputs offset
+    by ``placement @ dp`` in the gait's labelling. ``placement_gain`` k = 0: off.
+
+    ``placement_law="velocity"`` (Raibert-style): dp = k (v - v_gait(tau) + b), v the base
+    velocity. b = (v_bias, 0): the integral action (``placement_integral``; zero when off),
+    the sum of the past steps' mean speed errors times that gain: the proportional placement
+    alone leaves a steady speed error (the sim's springs and friction differ from the opt
+    model).
+
+    ``placement_law="lip"``: the linear inverted pendulum (lambda = sqrt(g / h), h the
+    gait's base height over its stance foot) predicts the errors of the base's position
+    relative to the stance foot, e_p = (p - p_gait(tau)), and of its velocity, e_v = v -
+    v_gait(tau) + b, at the end of the step (the time left taken as (1 - tau) T): e_T =
+    exp(A (1 - tau) T) (e_p, e_v). The step-to-step deadbeat placement of the pendulum
+    (H-LIP, Xiong and Ames) puts the foot e_T,p + coth(lambda T) / lambda e_T,v off the
+    gait's landing point; the outputs move the foot relative to the base, which carries
+    e_T,p already, so dp = coth(lambda T) / lambda e_T,v: at touchdown the velocity law with
+    the pendulum's gain, before it the error predicted from position and velocity.
+    Under the state phase the sagittal e_p is zero inside the step (tau is that position)."""
+    c = ctl.config
+    if c.placement_gain == 0.0:
         return 0.0, 0.0
     flip = jnp.where(st.stance == RIGHT, ctl.mirror_y, 1.0)
-    v = jnp.stack([s.qvel[0], flip * s.qvel[1]])  # planar: placement[:, 1] = 0
-    v_ref = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.v_nodes)
-    dp = k * (v - v_ref + jnp.stack([st.v_bias, 0.0 * st.v_bias]))
+    lateral = 1.0 if ctl.lateral else 0.0
+    v = jnp.stack([s.qvel[0], lateral * flip * s.qvel[1]])  # planar: placement[:, 1] = 0
+    interp = lambda a: jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(a)
+    e_v = v - interp(p.v_nodes) + jnp.stack([st.v_bias, 0.0 * st.v_bias])
+    if c.placement_law == "velocity":
+        dp = c.placement_gain * e_v
+    else:
+        left = st.stance == LEFT
+        foot = jnp.where(left, jnp.stack([s.foot_x[0], s.foot_y[0]]),
+                         jnp.stack([s.foot_x[1], s.foot_y[1]]))  # fmt: skip
+        rel = jnp.stack([s.qpos[0] - foot[0], lateral * flip * (s.qpos[1] - foot[1])])
+        dp = lip_placement(rel - interp(p.p_nodes), e_v, p.lip_lambda, p.T,
+                           jnp.clip(1.0 - tau, 0.0, 1.0) * p.T)  # fmt: skip
     G = jnp.asarray(ctl.placement, dp.dtype)
     return G @ (dp * tau), G @ (dp * dtau)
+
+
+def lip_placement(e_p, e_v, lam, T, t_left):
+    """The linear inverted pendulum's deadbeat foot placement relative to the base (see
+    :func:`_placement`): position and velocity errors e_p, e_v now, t_left before the
+    touchdown, steps of T (s)."""
+    e_tv = e_p * lam * jnp.sinh(lam * t_left) + e_v * jnp.cosh(lam * t_left)
+    return e_tv / (lam * jnp.tanh(lam * T))
 
 
 def _torso_feedback(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed, tau):

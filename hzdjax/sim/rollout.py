@@ -239,7 +239,7 @@ def _observed(sx, xp, t, qpos, qvel, force, site_xpos, xpos, xquat, other) -> Ob
     """The same observation from MJX (xp = jnp) or MuJoCo C (xp = np) data fields."""
     feet = xp.asarray(site_xpos)[np.asarray(sx.foot_sites)]
     sensed = Sensed(t=xp.asarray(t), qpos=xp.asarray(qpos), qvel=xp.asarray(qvel),
-                    foot_force=xp.asarray(force), foot_x=feet[:, 0])  # fmt: skip
+                    foot_force=xp.asarray(force), foot_x=feet[:, 0], foot_y=feet[:, 1])  # fmt: skip
     return Observed(
         sensed=sensed, foot_pos=feet, torso_pos=xp.array(xpos[sx.torso_body]),
         torso_quat=xp.array(xquat[sx.torso_body]), other_contact=xp.asarray(other),

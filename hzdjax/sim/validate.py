@@ -164,14 +164,16 @@ def load_gaits(path: Path, idx) -> list:
 
 def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "state",
              controller: str = "pd", placement_gain=None,
-             placement_integral=None, progress=None) -> Validation:  # fmt: skip
+             placement_integral=None, progress=None,
+             placement_law: str = "velocity") -> Validation:  # fmt: skip
     """Roll out every converged gait of ``folder``'s library under ``perturbations`` (specs)
     for ``steps`` steps under ``controller`` (pd: the HZD output PD, wbc: the whole-body
     QP); write validation.csv and the heatmaps (atomically; ``_wbc`` before the extension
     for the QP controller). ``placement_gain``: swing-foot placement (s), default
     ``PLACEMENT_DEFAULT[controller]``; ``placement_integral``: its integral action on the
     speed (per step, ``ControlConfig.placement_integral``), default
-    ``INTEGRAL_DEFAULT[controller]``. The rollouts run in jitted segments of ``SEGMENT_S``
+    ``INTEGRAL_DEFAULT[controller]``; ``placement_law``: ``ControlConfig.placement_law``
+    (velocity or lip). The rollouts run in jitted segments of ``SEGMENT_S``
     simulated seconds and stop once every one has fallen or walked ``steps`` steps
     (:class:`hzdjax.sim.metrics.Settled`). ``progress``: called with a line of text after
     segments."""
@@ -193,6 +195,8 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     if not (np.isfinite(placement_integral) and 0 <= placement_integral <= 2):
         raise ConfigError(None, "--placement-integral",
                           f"{placement_integral!r}: a gain in [0, 2] (per step)")  # fmt: skip
+    if placement_law not in ("velocity", "lip"):
+        raise ConfigError(None, "--placement-law", f"{placement_law!r}: velocity or lip")
     specs = parse_perturbations(perturbations)
     if not d.is_dir():
         raise HzdError(d, "validate", "not a folder" if d.exists() else "folder not found")
@@ -205,7 +209,7 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     rows = []
     if len(idx):
         m = _simulate(lib, idx, specs, int(steps), phase, controller, float(placement_gain),
-                      float(placement_integral), progress)  # fmt: skip
+                      float(placement_integral), progress, placement_law)  # fmt: skip
         for a, i in enumerate(idx):
             t = lib.table[i]
             for b, sp in enumerate(specs):
@@ -250,7 +254,8 @@ class RolloutInputs(NamedTuple):
 
 
 def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0,
-                   placement_integral: float = 0.0) -> RolloutInputs:  # fmt: skip
+                   placement_integral: float = 0.0,
+                   placement_law: str = "velocity") -> RolloutInputs:  # fmt: skip
     """Everything a batched rollout of the library's gaits ``idx`` needs."""
     import jax.numpy as jnp
 
@@ -261,7 +266,8 @@ def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0,
     robot, prob = library_problem(lib)
     gaits = load_gaits(lib.path, idx)
     sx = ro.setup(robot, ControlConfig(phase=phase, placement_gain=placement_gain,
-                                       placement_integral=placement_integral))  # fmt: skip
+                                       placement_integral=placement_integral,
+                                       placement_law=placement_law))  # fmt: skip
     params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in gaits])
     starts = [initial_state(robot, g) for g in gaits]
     qpos = jnp.asarray(np.stack([s.qpos for s in starts]))
@@ -271,7 +277,7 @@ def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0,
 
 def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
               placement_gain: float = 0.0, placement_integral: float = 0.0,
-              progress=None):  # fmt: skip
+              progress=None, placement_law: str = "velocity"):  # fmt: skip
     """Metrics (numpy, (n_gaits, n_perts)) of batched MJX calls (``progress``: see
     :func:`validate`)."""
     import jax
@@ -281,7 +287,8 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
     from hzdjax.sim.metrics import Settled, batch_metrics
 
     robot, _, gaits, sx, params, qpos, qvel = rollout_inputs(lib, idx, phase, placement_gain,
-                                                             placement_integral)  # fmt: skip
+                                                             placement_integral,
+                                                             placement_law)  # fmt: skip
     perts = ro.stack([ro.nominal(robot, **sp.kw) for sp in specs])
     duration = steps * float(max(g.T for g in gaits)) * DURATION_FACTOR
     step = None
