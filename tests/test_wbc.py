@@ -284,6 +284,45 @@ def test_walking_qp_at_the_gait_start(digit, wbc, digit_gait):
 
 
 @pytest.mark.slow
+def test_walking_qp_torques_towards_the_gait(digit, wbc, digit_gait):
+    """WbcConfig.w_tau_ff: the walking QP's torques are regularised towards the gait's at
+    the phase (WalkTarget.tau_ff: the gait's torques on the outputs, 0 on the held arms);
+    the larger the weight, the nearer the solution's torques to them, with the equality
+    rows still holding."""
+    from hzdjax.sim.control import ControlConfig, control_params
+    from hzdjax.sim.initial import initial_state
+    from hzdjax.sim.wbc_walk import walk_qp, walk_target
+
+    prob, g = digit_gait
+    sx = ro.setup(digit, ControlConfig(phase="time"))
+    p = control_params(sx.ctl, digit, prob, g)
+    st = initial_state(digit, g)
+    mx = wbc.sim.mx
+    t = walk_target(sx.ctl, p, jnp.asarray(0), 0.0, 1.0 / p.T)
+    held = sx.ctl.out_of_act < 0
+    u0 = np.asarray(p.u_nodes)[0]  # left stance at tau = 0: the gait's first node
+    np.testing.assert_allclose(np.asarray(t.tau_ff)[~held], u0[sx.ctl.out_of_act[~held]])
+    assert np.all(np.asarray(t.tau_ff)[held] == 0.0)
+
+    @jax.jit
+    def solve(cfg, qpos, qvel):
+        d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel)
+        d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+        terms = walk_qp(wbc, cfg, mx, d, t)
+        return terms, W.solve_terms(wbc, terms, W._layout(wbc, feet=1))
+
+    dist = []
+    for w_ff in (0.0, 0.1, 10.0):
+        cfg = jax.tree.map(jnp.asarray, wbc.config._replace(w_tau_ff=w_ff))
+        terms, (_, info) = solve(cfg, jnp.asarray(st.qpos), jnp.asarray(st.qvel))
+        assert int(info.status) == int(Status.CONVERGED)
+        x = np.concatenate([info.qdd, info.tau, np.ravel(info.force), info.lam])
+        np.testing.assert_allclose(np.asarray(terms.qp.A) @ x, terms.qp.b, atol=QP_ABS_TOL)
+        dist.append(float(np.linalg.norm(np.asarray(info.tau) - np.asarray(t.tau_ff))))
+    assert dist[0] > dist[1] > dist[2] and dist[2] < 0.2 * dist[0]
+
+
+@pytest.mark.slow
 def test_wbc_walks_two_steps(digit, wbc, digit_gait):
     """The walking WBC as the rollout step (time phase): 1.1 s in MJX, two touchdowns near
     T and 2T, no fall, the torso within 3 degrees of upright-as-the-gait."""

@@ -18,9 +18,12 @@ with the swing foot's rows and forces removed::
 tasks: torso orientation (w_torso; PD towards the gait's torso), torso height (w_walk_height,
 kp_height / kd_height; towards the gait's base height at tau), the actuated joints
 (w_track; qdd -> d2r + kp_track (r - q) + kd_track (dr - qd)), centroidal angular
-momentum damping (w_momentum); inequalities: the stance corners' friction pyramids and
-torque limits. The torso task outweighs the joints': the stance leg gives way to keep the
-torso on the gait's (the sim's leaf springs deflect under load, the gait's model has none).
+momentum damping (w_momentum), the torques' regularisation centred on the gait's torques
+at the phase (w_tau_ff; the feedforward the PD controller adds: without it the QP's least
+torques put the centre of pressure on the toe where the gait has it near the heel, and the
+base decelerates); inequalities: the stance corners' friction pyramids and torque limits.
+The torso task outweighs the joints': the stance leg gives way to keep the torso on the
+gait's (the sim's leaf springs deflect under load, the gait's model has none).
 Touchdown is instantaneous here: no double-support phase, no impact map in the QP.
 """
 
@@ -44,6 +47,7 @@ class WalkTarget(NamedTuple):
     dq_ref: jnp.ndarray  # (nu,)
     ddq_ref: jnp.ndarray  # (nu,)
     height: jnp.ndarray  # (2,) desired torso height (m) and its rate (m/s), world
+    tau_ff: jnp.ndarray  # (nu,) the gait's joint-side torques at the phase (held joints: 0)
 
 
 def walk_qp(w: W.Wbc, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data, t: WalkTarget) -> W.Terms:
@@ -74,6 +78,10 @@ def walk_qp(w: W.Wbc, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data, t: WalkTarget
     q, qd = d.qpos[jnp.asarray(w.act_qadr)], d.qvel[act]
     a_joint = t.ddq_ref + cfg.kp_track * (t.q_ref - q) + cfg.kd_track * (t.dq_ref - qd)
     H, g = W._cost(w, cfg, d, tasks, lay, cfg.w_track, a_joint)
+    # the torques' regularisation centred on the gait's (w_tau_ff)
+    i_tau = jnp.arange(lay.nv, lay.nv + lay.nu)
+    H = H.at[i_tau, i_tau].add(cfg.w_tau_ff)
+    g = g.at[i_tau].add(-cfg.w_tau_ff * t.tau_ff)
     A, b = W._equalities(w, cfg, d, mjx.full_m(m, d), Jc_st, feet_st, loops, r_loop, lay)
     Cm, lo, hi = W.inequality_rows(w, cfg, lay, H.dtype)
     return W.Terms(W.QP(H, g, A, b, Cm, lo, hi), jnp.linalg.norm(e), cen.c)
@@ -92,7 +100,7 @@ def walk_target(ctl: C.Controller, p: C.ControlParams, stance, tau, dtau, offset
                 d_offset=0.0) -> WalkTarget:  # fmt: skip
     """References of every sim actuator and the torso at phase tau (see the module notes);
     ``offset`` / ``d_offset``: output offsets as :func:`hzdjax.sim.control.references`."""
-    r, dr, _ = C.references(ctl, p, stance, tau, dtau, offset, d_offset)
+    r, dr, u = C.references(ctl, p, stance, tau, dtau, offset, d_offset)
     ddr = bz.bezier(p.alpha, tau, 2) * dtau**2
     right = stance == C.RIGHT
     ddr = jnp.where(right, jnp.asarray(ctl.P, ddr.dtype) @ ddr, ddr)
@@ -105,7 +113,7 @@ def walk_target(ctl: C.Controller, p: C.ControlParams, stance, tau, dtau, offset
         stance=stance, torso_quat=_quat_zyx(flip * ang[2], ang[1], flip * ang[0]),
         q_ref=jnp.where(held, jnp.asarray(ctl.q_hold, r.dtype), r[oi]),
         dq_ref=jnp.where(held, 0.0, dr[oi]), ddq_ref=jnp.where(held, 0.0, ddr[oi]),
-        height=hz,
+        height=hz, tau_ff=jnp.where(held, 0.0, u[oi]),
     )  # fmt: skip
 
 
