@@ -125,12 +125,16 @@ def test_bad_perturb_exits_2(tmp_path, spec, capsys):
     assert "--perturb" in err and repr(spec) in err
 
 
-def test_bad_controller_exits_2(tmp_path, capsys):
+@pytest.mark.parametrize(
+    ("flag", "value", "kwarg"),
+    [("--controller", "lqr", "controller"), ("--placement-law", "capture", "placement_law")],
+)
+def test_bad_choice_exits_2(tmp_path, flag, value, kwarg, capsys):
     with pytest.raises(SystemExit) as e:  # argparse's choices
-        cli.main(["validate", str(tmp_path), "--controller", "lqr"])
-    assert e.value.code == 2 and "lqr" in capsys.readouterr().err
-    with pytest.raises(ConfigError, match="--controller"):
-        validate(tmp_path, controller="lqr")
+        cli.main(["validate", str(tmp_path), flag, value])
+    assert e.value.code == 2 and value in capsys.readouterr().err
+    with pytest.raises(ConfigError, match=flag):
+        validate(tmp_path, **{kwarg: value})
     assert not (tmp_path / VALIDATION).exists()
 
 
@@ -144,15 +148,6 @@ def test_bad_placement_exits_2(tmp_path, flag, value, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and flag in err and value in err
     assert not (tmp_path / "validation_wbc.csv").exists()
-
-
-def test_bad_placement_law(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:  # argparse's choices
-        cli.main(["validate", str(tmp_path), "--placement-law", "capture"])
-    assert e.value.code == 2 and "capture" in capsys.readouterr().err
-    with pytest.raises(ConfigError, match="--placement-law"):
-        validate(tmp_path, placement_law="capture")
-    assert not (tmp_path / VALIDATION).exists()
 
 
 def test_parse_perturbation():
