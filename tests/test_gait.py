@@ -94,16 +94,20 @@ def test_impact_invariants(prob, solution):
 
 
 def test_check_grads_node_and_interval(prob, targets, rng):
+    """JAX's derivatives of the node and interval functions against finite differences
+    (first order: second order compiled for ~100 s; the Lagrangian Hessian has its own
+    difference check, test_hessian_matches_finite_differences)."""
     w = jnp.asarray(generic_guess(prob, targets)[: prob.lay.size])
     node = jax.jit(lambda w: prob._node(w, targets)[0])
-    check_grads(node, (w,), order=2, modes=("fwd", "rev"))
+    check_grads(node, (w,), order=1, modes=("fwd", "rev"))
     nw = prob.per_stage * prob.lay.size + prob.lay.size + 1 + prob.n_alpha
     ws = jnp.asarray(rng.uniform(-0.5, 0.5, nw)).at[-prob.n_alpha - 1].set(0.6)
     d = jnp.asarray(prob.nlp.stage_data[1])
     interval = jax.jit(lambda w: prob._interval(w, targets, d)[1])
-    check_grads(interval, (ws,), order=2, modes=("fwd", "rev"))
+    check_grads(interval, (ws,), order=1, modes=("fwd", "rev"))
 
 
+@pytest.mark.slow  # ~2 min; the flat Hessian's check against differences stays in the default run
 def test_structured_blocks_equal_generic(prob, targets, rng):
     """The structure-aware derivative blocks equal plain JAX differentiation of the stage
     and boundary functions (a small problem, to keep compilation short)."""
@@ -160,6 +164,7 @@ def test_closed_loop_returns_to_initial_state(prob, solution):
     assert res.error <= RETURN_TOL, res.error
 
 
+@pytest.mark.slow  # ~75 s; our solver's: test_sweep.py::test_infeasible_point_not_converged
 def test_infeasible_target_reported(prob, solver):
     """A 2 m step for 0.8 m legs: IPOPT's infeasibility, not a crash or a false success."""
     from hzdjax.solver import Status

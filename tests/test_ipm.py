@@ -71,6 +71,7 @@ def test_batch_independent(prob, batch, ipm_solutions):
     np.testing.assert_allclose(one.z, sols[1].z, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow  # a non-default driver; ~90 s of compilation
 def test_segmented_driver_same_iterates(prob, batch, ipm_solutions):
     """The one-program driver (the whole loop on the device, split=False) run 7 iterations
     at a time with a progress callback: the split driver's final iterates (the default,
@@ -89,6 +90,7 @@ def test_segmented_driver_same_iterates(prob, batch, ipm_solutions):
         np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow  # ~95 s of compilation
 def test_tail_compaction_same_iterates(prob, batch, ipm_solutions):
     """The split driver with a tail batch of two (IpmSolver(tail=2)): once the NaN point
     has stopped, the other two go on in a batch of two (gathered, solved, scattered back);

@@ -180,6 +180,7 @@ def test_mjx_matches_mujoco_c(fivelink, sx_state, params_state, start, batch, fi
     np.testing.assert_allclose(mjx_log.foot_force, c.log.foot_force, atol=PARITY_TOL * 1e3)
 
 
+@pytest.mark.slow  # ~70 s of compilation
 def test_segmented_rollout_matches_one_call(fivelink, sx_state, params_state, start, batch):
     """The rollout run as 4 jitted segments (progress after each, one program called on its
     own carry) gives the one-call rollout's logs, events and step count; a deadline already

@@ -344,3 +344,74 @@ def test_wbc_walks_two_steps(digit, wbc, digit_gait):
     assert 0.8 * g.T < t_ev[1] < 1.2 * g.T and 1.7 * g.T < t_ev[2] < 2.3 * g.T
     assert not bool(mt.fall_flags(jax.tree.map(jnp.asarray, log), log.torso_pos[0, 2]).any())
     assert np.degrees(mt.tilt(log.torso_quat)).max() < np.degrees(np.abs(g.q[:, 4]).max()) + 3
+
+
+def test_walking_xy_task_reference(digit):
+    """wbc_walk.base_xy_accel: the gait's horizontal acceleration at the phase plus PD on the
+    torso's position relative to the stance foot and on its velocity, right stance seen in
+    the mirrored world (y flipped in and out); on the gait's state, the gait's acceleration."""
+    from types import SimpleNamespace
+
+    from hzdjax.sim import control as C
+    from hzdjax.sim.wbc_walk import base_xy_accel
+
+    ctl = C.make_controller(digit, C.ControlConfig())
+    cfg = W.WbcConfig(kp_walk_xy=10.0, kd_walk_xy=4.0)
+    nn = 3
+    p = SimpleNamespace(tau_nodes=jnp.linspace(0, 1, nn),
+                        p_nodes=jnp.tile(jnp.array([0.02, -0.09]), (nn, 1)),
+                        v_nodes=jnp.tile(jnp.array([0.6, 0.1]), (nn, 1)),
+                        a_nodes=jnp.tile(jnp.array([0.3, -0.5]), (nn, 1)))  # fmt: skip
+    feet = dict(foot_x=jnp.array([0.3, 0.5]), foot_y=jnp.array([0.1, -0.1]))
+    for stance, flip in ((C.LEFT, 1.0), (C.RIGHT, -1.0)):
+        st = C.ControlState(jnp.zeros(()), jnp.asarray(stance), jnp.asarray(0))
+        foot = np.array([[0.3, 0.1], [0.5, -0.1]])[stance]
+        qpos, qvel = np.zeros(digit.sim_mj.nq), np.zeros(digit.sim_mj.nv)
+        qpos[:2] = foot + [0.05, flip * -0.12]  # 0.03 ahead of the gait, 0.03 further out
+        qvel[:2] = [0.5, flip * 0.2]
+        s = SimpleNamespace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel), **feet)
+        a = np.asarray(base_xy_accel(ctl, cfg, p, st, s, 0.4))
+        want = np.array([0.3 + 10 * -0.03 + 4 * 0.1, -0.5 + 10 * 0.03 + 4 * -0.1])
+        np.testing.assert_allclose(a, want * [1.0, flip], atol=1e-12)
+        qpos[:2], qvel[:2] = foot + [0.02, flip * -0.09], [0.6, flip * 0.1]  # on the gait
+        s = SimpleNamespace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel), **feet)
+        a = np.asarray(base_xy_accel(ctl, cfg, p, st, s, 0.4))
+        np.testing.assert_allclose(a, [0.3, flip * -0.5], atol=1e-12)
+
+
+@pytest.mark.slow
+def test_walking_qp_xy_task(digit, wbc, digit_gait):
+    """WbcConfig.w_walk_xy: the heavier the horizontal torso task, the nearer the QP's
+    torso acceleration (Jp qdd + Jdot qd) to the task's target; the equalities hold."""
+    from hzdjax.sim.control import ControlConfig, control_params
+    from hzdjax.sim.initial import initial_state
+    from hzdjax.sim.wbc_walk import walk_qp, walk_target
+
+    prob, g = digit_gait
+    sx = ro.setup(digit, ControlConfig(phase="time"))
+    p = control_params(sx.ctl, digit, prob, g)
+    st = initial_state(digit, g)
+    mx = wbc.sim.mx
+    target = jnp.array([-0.8, 0.6])  # m/s^2, world: away from the gait's
+    t = walk_target(sx.ctl, p, jnp.asarray(0), 0.0, 1.0 / p.T)._replace(a_xy=target)
+    tb = wbc.sim.torso_body
+
+    @jax.jit
+    def solve(cfg, qpos, qvel):
+        d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel)
+        d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+        terms = walk_qp(wbc, cfg, mx, d, t)
+        k = W.kinematics(wbc, mx, d)
+        torso = W.point_jac(wbc, k, d.xpos[tb], tb)
+        return terms, W.solve_terms(wbc, terms, W._layout(wbc, feet=1)), torso
+
+    dist = []
+    for w_xy in (0.0, 10.0, 1000.0):
+        cfg = jax.tree.map(jnp.asarray, wbc.config._replace(w_walk_xy=w_xy))
+        terms, (_, info), torso = solve(cfg, jnp.asarray(st.qpos), jnp.asarray(st.qvel))
+        assert int(info.status) == int(Status.CONVERGED)
+        x = np.concatenate([info.qdd, info.tau, np.ravel(info.force), info.lam])
+        np.testing.assert_allclose(np.asarray(terms.qp.A) @ x, terms.qp.b, atol=QP_ABS_TOL)
+        acc = np.asarray(torso.Jp[:2] @ info.qdd + torso.ap[:2])
+        dist.append(float(np.linalg.norm(acc - np.asarray(target))))
+    assert dist[0] > dist[1] > dist[2] and dist[2] < 0.2 * dist[0]

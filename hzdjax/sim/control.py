@@ -98,6 +98,7 @@ class ControlParams(NamedTuple):
     torso_nodes: jnp.ndarray  # (nn, 3) the gait's base roll, pitch, yaw (rad) at its nodes
     height_nodes: jnp.ndarray  # (nn, 2) the gait's base height (m) and its rate (m/s)
     p_nodes: jnp.ndarray  # (nn, 2) the gait's base x, y relative to the stance foot (m)
+    a_nodes: jnp.ndarray  # (nn, 2) the gait's base acceleration (world x, y; m/s^2)
     lip_lambda: jnp.ndarray  # () sqrt(g / h), h the gait's mean base height over the foot (1/s)
 
 
@@ -295,6 +296,8 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     kp, kd = _gains(ctl, robot)
     v = np.asarray(gait.v)
     v_nodes = np.stack([v[:, 0], v[:, 1] if robot.base != "planar" else 0.0 * v[:, 0]], 1)
+    a = np.asarray(gait.a)
+    a_nodes = np.stack([a[:, 0], a[:, 1] if robot.base != "planar" else 0.0 * a[:, 0]], 1)
     q = np.asarray(gait.q)
     opt = robot.opt
     col = lambda a, j: a[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * a[:, 0]
@@ -310,7 +313,7 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
         theta_minus=jnp.asarray(theta[-1]), kp=jnp.asarray(kp), kd=jnp.asarray(kd),
         v_nodes=jnp.asarray(v_nodes), torso_nodes=jnp.asarray(torso_nodes),
         height_nodes=jnp.asarray(height_nodes), p_nodes=jnp.asarray(rel[:, :2]),
-        lip_lambda=jnp.asarray(np.sqrt(g / h)),
+        a_nodes=jnp.asarray(a_nodes), lip_lambda=jnp.asarray(np.sqrt(g / h)),
     )  # fmt: skip
 
 

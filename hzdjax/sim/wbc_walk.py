@@ -16,7 +16,11 @@ with the swing foot's rows and forces removed::
     loop closures, rigid springs       (as standing)
 
 tasks: torso orientation (w_torso; PD towards the gait's torso), torso height (w_walk_height,
-kp_height / kd_height; towards the gait's base height at tau), the actuated joints
+kp_height / kd_height; towards the gait's base height at tau), the torso's horizontal motion
+(w_walk_xy, kp_walk_xy / kd_walk_xy: the gait's acceleration plus PD on its position over the
+stance foot and its velocity, :func:`base_xy_accel`; the stance foot's centre of pressure
+steers the pendulum inside the step, where foot placement acts only once a step: without it
+the steps of 1 s and more fell within two steps), the actuated joints
 (w_track; qdd -> d2r + kp_track (r - q) + kd_track (dr - qd)), centroidal angular
 momentum damping (w_momentum), the torques' regularisation centred on the gait's torques
 at the phase (w_tau_ff; the feedforward the PD controller adds: without it the QP's least
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
@@ -48,6 +53,7 @@ class WalkTarget(NamedTuple):
     ddq_ref: jnp.ndarray  # (nu,)
     height: jnp.ndarray  # (2,) desired torso height (m) and its rate (m/s), world
     tau_ff: jnp.ndarray  # (nu,) the gait's joint-side torques at the phase (held joints: 0)
+    a_xy: jnp.ndarray = jnp.zeros(2)  # (2,) desired horizontal torso acceleration, world
 
 
 def walk_qp(w: W.Wbc, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data, t: WalkTarget) -> W.Terms:
@@ -74,6 +80,7 @@ def walk_qp(w: W.Wbc, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data, t: WalkTarget
     z, zd = d.xpos[tb][2], torso.Jp[2] @ d.qvel
     a_z = cfg.kp_height * (t.height[0] - z) + cfg.kd_height * (t.height[1] - zd)
     tasks.append((cfg.w_walk_height, W.Rows(torso.Jp[2:3], torso.ap[2:3]), a_z[None]))
+    tasks.append((cfg.w_walk_xy, W.Rows(torso.Jp[:2], torso.ap[:2]), t.a_xy))
     act = jnp.asarray(w.act_dof)
     q, qd = d.qpos[jnp.asarray(w.act_qadr)], d.qvel[act]
     a_joint = t.ddq_ref + cfg.kp_track * (t.q_ref - q) + cfg.kd_track * (t.dq_ref - qd)
@@ -117,6 +124,28 @@ def walk_target(ctl: C.Controller, p: C.ControlParams, stance, tau, dtau, offset
     )  # fmt: skip
 
 
+def base_xy_accel(ctl: C.Controller, cfg: W.WbcConfig, p: C.ControlParams,
+                  st: C.ControlState, s: C.Sensed, tau):  # fmt: skip
+    """The stance task's horizontal torso acceleration (world x, y): the gait's at phase tau
+    plus PD (``kp_walk_xy``, ``kd_walk_xy``) on the torso's position relative to the stance
+    foot and on its velocity against the gait's; right stance seen in the mirrored world.
+    Under the state phase the sagittal position is the phase itself: its error is ~0 and the
+    task damps the speed error inside the step (the pendulum diverges as exp(lambda t): on a
+    step of 1.5 s the error grows ~100-fold before the next foot placement can act)."""
+    flip = jnp.where(st.stance == C.RIGHT, ctl.mirror_y, 1.0)
+    lateral = 1.0 if ctl.lateral else 0.0
+    sign = jnp.stack([jnp.ones_like(flip), lateral * flip])  # world -> the gait's (left) frame
+    left = st.stance == C.LEFT
+    foot = jnp.where(left, jnp.stack([s.foot_x[0], s.foot_y[0]]),
+                     jnp.stack([s.foot_x[1], s.foot_y[1]]))  # fmt: skip
+    rel = sign * (s.qpos[:2] - foot)
+    v = sign * s.qvel[:2]
+    interp = lambda a: jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(a)
+    a = (interp(p.a_nodes) + cfg.kp_walk_xy * (interp(p.p_nodes) - rel)
+         + cfg.kd_walk_xy * (interp(p.v_nodes) - v))  # fmt: skip
+    return sign * a
+
+
 def make_walk_step(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = None):
     """A rollout step (m, d, params, state, observed, xfrc) -> (d, state, ControlInfo) for
     :func:`hzdjax.sim.rollout.make_rollout`: touchdown and phase from ``ctl`` (the
@@ -129,6 +158,7 @@ def make_walk_step(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = None):
         tau, dtau = C._phase(ctl, p, cs, s)
         offset, d_offset = C._placement(ctl, p, cs, s, tau, dtau)
         t = walk_target(ctl, p, cs.stance, tau, dtau, offset, d_offset)
+        t = t._replace(a_xy=base_xy_accel(ctl, cfg, p, cs, s, tau))
         lay = W._layout(w, feet=1)
         d, wi = W.controlled_step(
             w, m, d, lambda dd: W.solve_terms(w, walk_qp(w, cfg, m, dd, t), lay), xfrc
