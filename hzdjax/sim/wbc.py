@@ -99,7 +99,7 @@ class WbcConfig(NamedTuple):
     w_track: float = 1.0
     w_walk_height: float = 10.0  # walking: the torso's height task (0: none)
     w_tau_ff: float = 0.1  # walking: the torques towards the gait's at the phase (0: none)
-    w_walk_xy: float = 100.0  # walking: the torso's horizontal motion on the gait's (0: none)
+    w_walk_xy: float = 10.0  # walking: the torso's horizontal motion on the gait's (0: none)
     kp_walk_xy: float = 10.0
     kd_walk_xy: float = 5.0
     w_qdd: float = 1e-5

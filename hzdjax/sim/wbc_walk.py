@@ -19,8 +19,9 @@ tasks: torso orientation (w_torso; PD towards the gait's torso), torso height (w
 kp_height / kd_height; towards the gait's base height at tau), the torso's horizontal motion
 (w_walk_xy, kp_walk_xy / kd_walk_xy: the gait's acceleration plus PD on its position over the
 stance foot and its velocity, :func:`base_xy_accel`; the stance foot's centre of pressure
-steers the pendulum inside the step, where foot placement acts only once a step: without it
-the steps of 1 s and more fell within two steps), the actuated joints
+steers the pendulum inside the step, where foot placement acts only once a step: on Digit
+a 1 s step fell after 2 steps without it and walks 20 with it; a heavier weight, 100, made a
+0.23 s step speed up and fall), the actuated joints
 (w_track; qdd -> d2r + kp_track (r - q) + kd_track (dr - qd)), centroidal angular
 momentum damping (w_momentum), the torques' regularisation centred on the gait's torques
 at the phase (w_tau_ff; the feedforward the PD controller adds: without it the QP's least
