@@ -295,9 +295,8 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
         alpha, tau_nodes = np.asarray(gait.alpha)[order], np.asarray(gait.t) / T
     kp, kd = _gains(ctl, robot)
     v = np.asarray(gait.v)
-    v_nodes = np.stack([v[:, 0], v[:, 1] if robot.base != "planar" else 0.0 * v[:, 0]], 1)
-    a = np.asarray(gait.a)
-    a_nodes = np.stack([a[:, 0], a[:, 1] if robot.base != "planar" else 0.0 * a[:, 0]], 1)
+    xy = lambda a: np.stack([a[:, 0], a[:, 1] if robot.base != "planar" else 0.0 * a[:, 0]], 1)
+    v_nodes, a_nodes = xy(v), xy(np.asarray(gait.a))
     q = np.asarray(gait.q)
     opt = robot.opt
     col = lambda a, j: a[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * a[:, 0]
@@ -379,7 +378,7 @@ def references(ctl: Controller, p: ControlParams, stance, tau, dtau, offset=0.0,
     ``offset`` (nu,) and its rate are added in the gait's (left-stance) labelling."""
     r = bz.bezier(p.alpha, tau) + offset
     dr = bz.bezier(p.alpha, tau, 1) * dtau + d_offset
-    u = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.u_nodes)
+    u = at_phase(p, tau, p.u_nodes)
     if not ctl.config.feedforward:
         u = jnp.zeros_like(u)
     P = jnp.asarray(ctl.P, r.dtype)
@@ -413,6 +412,25 @@ def detect_touchdown(ctl: Controller, p: ControlParams, st: ControlState, s: Sen
     return new, td
 
 
+def at_phase(p: ControlParams, tau, nodes):
+    """(nn, k) node values -> (k,) linearly interpolated at phase tau."""
+    return jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(nodes)
+
+
+def stance_sign(ctl: Controller, st: ControlState):
+    """(2,) world x, y -> the gait's (left-stance) frame: y mirrored in right stance, 0 for
+    planar robots (its own inverse on the plane)."""
+    flip = jnp.where(st.stance == RIGHT, ctl.mirror_y, 1.0)
+    return jnp.stack([jnp.ones_like(flip), (1.0 if ctl.lateral else 0.0) * flip])
+
+
+def base_over_stance(sign, st: ControlState, s: Sensed):
+    """(2,) the base's x, y relative to the stance foot, in the frame of ``sign``."""
+    foot = jnp.where(st.stance == LEFT, jnp.stack([s.foot_x[0], s.foot_y[0]]),
+                     jnp.stack([s.foot_x[1], s.foot_y[1]]))  # fmt: skip
+    return sign * (s.qpos[:2] - foot)
+
+
 def _placement(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed, tau, dtau):
     """Swing-foot placement: the foot lands dp further (x, y; right stance: seen in the
     mirrored world), phased in linearly over the step (no jump at touchdown); outputs offset
@@ -437,19 +455,14 @@ def _placement(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed, t
     c = ctl.config
     if c.placement_gain == 0.0:
         return 0.0, 0.0
-    flip = jnp.where(st.stance == RIGHT, ctl.mirror_y, 1.0)
-    lateral = 1.0 if ctl.lateral else 0.0
-    v = jnp.stack([s.qvel[0], lateral * flip * s.qvel[1]])  # planar: placement[:, 1] = 0
-    interp = lambda a: jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(a)
-    e_v = v - interp(p.v_nodes) + jnp.stack([st.v_bias, 0.0 * st.v_bias])
+    sign = stance_sign(ctl, st)
+    v = sign * s.qvel[:2]  # planar: placement[:, 1] = 0
+    e_v = v - at_phase(p, tau, p.v_nodes) + jnp.stack([st.v_bias, 0.0 * st.v_bias])
     if c.placement_law == "velocity":
         dp = c.placement_gain * e_v
     else:
-        left = st.stance == LEFT
-        foot = jnp.where(left, jnp.stack([s.foot_x[0], s.foot_y[0]]),
-                         jnp.stack([s.foot_x[1], s.foot_y[1]]))  # fmt: skip
-        rel = jnp.stack([s.qpos[0] - foot[0], lateral * flip * (s.qpos[1] - foot[1])])
-        dp = lip_placement(rel - interp(p.p_nodes), e_v, p.lip_lambda, p.T,
+        rel = base_over_stance(sign, st, s)
+        dp = lip_placement(rel - at_phase(p, tau, p.p_nodes), e_v, p.lip_lambda, p.T,
                            jnp.clip(1.0 - tau, 0.0, 1.0) * p.T)  # fmt: skip
     G = jnp.asarray(ctl.placement, dp.dtype)
     return G @ (dp * tau), G @ (dp * dtau)
@@ -474,7 +487,7 @@ def _torso_feedback(ctl: Controller, p: ControlParams, st: ControlState, s: Sens
     roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
     flip = jnp.where(st.stance == RIGHT, ctl.mirror_y, 1.0)
-    ref = jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(p.torso_nodes)
+    ref = at_phase(p, tau, p.torso_nodes)
     e = jnp.stack([flip * roll, pitch]) - ref[:2]
     return -k * jnp.asarray(ctl.torso, e.dtype) @ e
 

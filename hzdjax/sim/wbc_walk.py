@@ -36,7 +36,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
@@ -133,17 +132,10 @@ def base_xy_accel(ctl: C.Controller, cfg: W.WbcConfig, p: C.ControlParams,
     Under the state phase the sagittal position is the phase itself: its error is ~0 and the
     task damps the speed error inside the step (the pendulum diverges as exp(lambda t): on a
     step of 1.5 s the error grows ~100-fold before the next foot placement can act)."""
-    flip = jnp.where(st.stance == C.RIGHT, ctl.mirror_y, 1.0)
-    lateral = 1.0 if ctl.lateral else 0.0
-    sign = jnp.stack([jnp.ones_like(flip), lateral * flip])  # world -> the gait's (left) frame
-    left = st.stance == C.LEFT
-    foot = jnp.where(left, jnp.stack([s.foot_x[0], s.foot_y[0]]),
-                     jnp.stack([s.foot_x[1], s.foot_y[1]]))  # fmt: skip
-    rel = sign * (s.qpos[:2] - foot)
-    v = sign * s.qvel[:2]
-    interp = lambda a: jax.vmap(lambda col: jnp.interp(tau, p.tau_nodes, col), in_axes=1)(a)
-    a = (interp(p.a_nodes) + cfg.kp_walk_xy * (interp(p.p_nodes) - rel)
-         + cfg.kd_walk_xy * (interp(p.v_nodes) - v))  # fmt: skip
+    sign = C.stance_sign(ctl, st)
+    rel, v = C.base_over_stance(sign, st, s), sign * s.qvel[:2]
+    a = (C.at_phase(p, tau, p.a_nodes) + cfg.kp_walk_xy * (C.at_phase(p, tau, p.p_nodes) - rel)
+         + cfg.kd_walk_xy * (C.at_phase(p, tau, p.v_nodes) - v))  # fmt: skip
     return sign * a
 
 
