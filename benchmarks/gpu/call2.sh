@@ -10,3 +10,4 @@ timeout "$L" python3 benchmarks/bench_rollout.py runs/df --steps 20 --procs 16 -
   --mjx-budget $((L * 11 / 20)) --c-budget $((L / 4)) --out "$OUT/bench_rollout.json" 2>&1 \
   | tee "$OUT/bench_rollout.log" | tail -n 45
 grep -q "^exit" runs/wbc.log || { echo "WBC validation still running:"; tail -n 5 runs/wbc.log; }
+cp runs/wbc.log runs/df/validation*.csv "$OUT/" 2>/dev/null

@@ -3,5 +3,5 @@ BUDGET=${BUDGET:-585}
 OUT=${OUT:-runs/gpu-out}
 while ! grep -q "^exit" runs/wbc.log 2>/dev/null && [ $((BUDGET - SECONDS)) -gt 15 ]; do sleep 5; done
 tail -n 40 runs/wbc.log
-cp runs/wbc.log runs/df/validation*.csv runs/df/heatmap_pass* "$OUT/" 2>/dev/null
+cp runs/wbc.log runs/df/validation*.csv "$OUT/" 2>/dev/null
 nvidia-smi --query-gpu=memory.used --format=csv,noheader
