@@ -4,7 +4,7 @@
 # against 16 MuJoCo C processes) with the time left.
 source benchmarks/gpu/env.sh || exit 1
 [ -f runs/df/library.h5 ] || { echo "no library: run gpu/call1.sh first"; exit 1; }
-BUDGET=${WBC_WAIT:-300} bash benchmarks/gpu/wait.sh
+BUDGET=${WBC_WAIT:-200} bash benchmarks/gpu/wait.sh
 L=$(left)
 timeout "$L" python3 benchmarks/bench_rollout.py runs/df --steps 20 --procs 16 --segment 3 \
   --mjx-budget $((L * 11 / 20)) --c-budget $((L / 4)) --out "$OUT/bench_rollout.json" 2>&1 \
