@@ -158,6 +158,27 @@ def test_stand_rollout_upright(stand_rollout, stand):
     assert np.abs(log.base_height[0] - log.base_height[0, 0]).max() < 0.01  # m
 
 
+def test_leg_masks(digit, wbc):
+    """Each leg's actuators: those whose joint moves that foot (its site Jacobian, loops
+    ignored, has a column there) or drives its closed chain (the toe motors); mirror images
+    of each other; the arms in neither."""
+    m = digit.sim_mj
+    d = mujoco.MjData(m)
+    d.qpos[:] = digit.qpos_nominal_sim
+    mujoco.mj_forward(m, d)
+    names = [m.joint(int(j)).name for j in m.actuator_trnid[:, 0]]
+    for side, site in enumerate(wbc.foot_site):
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jp, jr, site)
+        moves = np.abs(np.vstack([jp, jr])[:, wbc.act_dof]).max(0) > 1e-9
+        assert np.all(wbc.leg[side][moves] == 1)  # every joint on the foot's chain
+        prefix = ("left_", "right_")[side]
+        assert [n for n, x in zip(names, wbc.leg[side]) if x] == [
+            n for n in names if n.startswith(prefix) and not n.startswith(prefix + "shoulder")
+            and not n.startswith(prefix + "elbow")]  # fmt: skip
+    assert wbc.leg.sum() == 12 and np.all(wbc.leg.sum(0) <= 1)
+
+
 def test_rejects_unsupported_robots(fivelink):
     with pytest.raises(ModelError, match="free-floating base"):
         W.make_wbc(fivelink)

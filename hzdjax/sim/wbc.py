@@ -97,6 +97,7 @@ class WbcConfig(NamedTuple):
     kp_track: float = 400.0
     kd_track: float = 40.0
     w_track: float = 1.0
+    w_track_stance: float = 1.0  # walking: the stance leg's joints' tracking weight (w_track's)
     w_walk_height: float = 10.0  # walking: the torso's height task (0: none)
     w_tau_ff: float = 0.1  # walking: the torques towards the gait's at the phase (0: none)
     w_walk_xy: float = 10.0  # walking: the torso's horizontal motion on the gait's (0: none)
@@ -153,6 +154,7 @@ class Wbc:
     body_root: np.ndarray  # (nbody,) root body (the subtree whose com cdof refers to)
     quat_dof: np.ndarray  # (nv,) bool, rotational dofs of ball / free joints
     friction: float  # the robot's friction coefficient
+    leg: np.ndarray  # (2, nu) 1 where the actuator's joint is in the left / right leg
 
     @property
     def nv(self) -> int:
@@ -260,7 +262,27 @@ def make_wbc(robot: Robot, config: WbcConfig | None = None,
         loop_anchor=m.eq_data[:, :6].reshape(m.neq, 2, 3).copy(),
         spring_dof=m.jnt_dofadr[np.flatnonzero(m.jnt_stiffness > 0)].copy(), anc=_ancestors(m),
         body_root=m.body_rootid.copy(), quat_dof=_quat_dofs(m), friction=float(robot.friction),
+        leg=_legs(m, jnt, sites),
     )  # fmt: skip
+
+
+def _legs(m: mujoco.MjModel, jnt: np.ndarray, sites) -> np.ndarray:
+    """(2, nu): 1 where actuator a's joint lies in the leg of the left / right foot site: the
+    subtree of the foot's ancestor just below the floating base's body (the rods and the motors
+    of a closed-chain leg included; arms and the base in neither)."""
+    body = m.jnt_bodyid[jnt]
+    legs = np.zeros((2, len(jnt)))
+    for i, s in enumerate(sites):
+        b = int(m.site_bodyid[s])
+        base = int(m.body_rootid[b])  # the floating base's body (the world's child)
+        while int(m.body_parentid[b]) not in (base, 0):
+            b = int(m.body_parentid[b])
+        for a, bb in enumerate(body):  # bb in b's subtree: b on its parent chain
+            c = int(bb)
+            while c not in (b, 0, base):
+                c = int(m.body_parentid[c])
+            legs[i, a] = float(c == b)
+    return legs
 
 
 # ---- kinematics: Jacobians and Jdot qd of points on bodies ----------------------------------

@@ -84,7 +84,9 @@ def walk_qp(w: W.Wbc, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data, t: WalkTarget
     act = jnp.asarray(w.act_dof)
     q, qd = d.qpos[jnp.asarray(w.act_qadr)], d.qvel[act]
     a_joint = t.ddq_ref + cfg.kp_track * (t.q_ref - q) + cfg.kd_track * (t.dq_ref - qd)
-    H, g = W._cost(w, cfg, d, tasks, lay, cfg.w_track, a_joint)
+    leg = jnp.where(left, jnp.asarray(w.leg[0]), jnp.asarray(w.leg[1]))  # the stance leg's
+    w_joint = cfg.w_track + (cfg.w_track_stance - cfg.w_track) * leg
+    H, g = W._cost(w, cfg, d, tasks, lay, w_joint, a_joint)
     # the torques' regularisation centred on the gait's (w_tau_ff)
     i_tau = jnp.arange(lay.nv, lay.nv + lay.nu)
     H = H.at[i_tau, i_tau].add(cfg.w_tau_ff)
