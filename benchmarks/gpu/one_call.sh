@@ -1,0 +1,20 @@
+# One GPU call with what matters most when only one fits (2026-12-20): the 11 x 11 library
+# solved here by `hzdjax sweep` (cold compilation cache), then its two validations (WBC and
+# PD, 20 steps) started side by side in their own process sessions, then the whole-body QP at
+# 1 kHz in a batch of 4096 standing robots in the foreground: it shares the GPU with the two
+# validations, so its cost per control step is an upper bound. Then waiting for both
+# validations with the time left. Everything comes back in $OUT/all.tar.gz (the logs, CSVs,
+# JSON, summary, library.h5), the CSVs and the timing JSON also as files.
+source benchmarks/gpu/env.sh || exit 1
+library
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
+start_wbc
+setsid nohup bash -c 'python3 -m hzdjax.cli validate runs/df --steps 20 --controller pd > runs/pd.log 2>&1; echo "exit $?" >> runs/pd.log' > /dev/null 2>&1 &
+L=$(left); B=$(( L - 60 < 300 ? L - 60 : 300 ))
+BUDGET=$B bash benchmarks/gpu/wbc_timing.sh 2>&1 | tee "$OUT/wbc_timing.log" | tail -n 25
+while { ! grep -q "^exit" runs/wbc.log || ! grep -q "^exit" runs/pd.log; } && [ "$(left)" -gt 25 ]; do sleep 5; done
+echo "== WBC"; tail -n 30 runs/wbc.log; echo "== PD"; tail -n 30 runs/pd.log
+cp runs/wbc.log runs/pd.log runs/df/validation*.csv "$OUT/" 2>/dev/null
+tar czf "$OUT/all.tar.gz" -C runs wbc.log pd.log df/summary.csv df/config.resolved.yaml \
+  $(cd runs && ls df/validation*.csv df/heatmap_*.png 2>/dev/null) -C "$PWD/$OUT" . 2>/dev/null
+nvidia-smi --query-gpu=memory.used --format=csv,noheader
