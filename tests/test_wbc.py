@@ -173,7 +173,7 @@ def test_leg_masks(digit, wbc):
         moves = np.abs(np.vstack([jp, jr])[:, wbc.act_dof]).max(0) > 1e-9
         assert np.all(wbc.leg[side][moves] == 1)  # every joint on the foot's chain
         prefix = ("left_", "right_")[side]
-        assert [n for n, x in zip(names, wbc.leg[side]) if x] == [
+        assert [n for n, x in zip(names, wbc.leg[side], strict=True) if x] == [
             n for n in names if n.startswith(prefix) and not n.startswith(prefix + "shoulder")
             and not n.startswith(prefix + "elbow")]  # fmt: skip
     assert wbc.leg.sum() == 12 and np.all(wbc.leg.sum(0) <= 1)
