@@ -270,19 +270,14 @@ def _legs(m: mujoco.MjModel, jnt: np.ndarray, sites) -> np.ndarray:
     """(2, nu): 1 where actuator a's joint lies in the leg of the left / right foot site: the
     subtree of the foot's ancestor just below the floating base's body (the rods and the motors
     of a closed-chain leg included; arms and the base in neither)."""
-    body = m.jnt_bodyid[jnt]
-    legs = np.zeros((2, len(jnt)))
-    for i, s in enumerate(sites):
-        b = int(m.site_bodyid[s])
-        base = int(m.body_rootid[b])  # the floating base's body (the world's child)
-        while int(m.body_parentid[b]) not in (base, 0):
+
+    def top(b: int) -> int:  # b's ancestor just below the base (the base itself for the base)
+        while int(m.body_parentid[b]) not in (int(m.body_rootid[b]), 0):
             b = int(m.body_parentid[b])
-        for a, bb in enumerate(body):  # bb in b's subtree: b on its parent chain
-            c = int(bb)
-            while c not in (b, 0, base):
-                c = int(m.body_parentid[c])
-            legs[i, a] = float(c == b)
-    return legs
+        return b
+
+    tops = [top(int(b)) for b in m.jnt_bodyid[jnt]]
+    return np.array([[float(t == top(int(m.site_bodyid[s]))) for t in tops] for s in sites])
 
 
 # ---- kinematics: Jacobians and Jdot qd of points on bodies ----------------------------------
