@@ -21,8 +21,11 @@ library() {  # the 11 x 11 library in runs/df: solved here (cold cache) if not c
   echo "sweep wall $((SECONDS - t0)) s" | tee -a "$OUT/sweep.log"
   cp runs/df/library.h5 runs/df/summary.csv runs/df/config.resolved.yaml "$OUT/"
 }
-start_wbc() {  # the WBC validation in its own process session (outlives a time-limited call)
-  [ -f runs/wbc.pid ] && return 0
-  setsid nohup bash -c 'python3 -m hzdjax.cli validate runs/df --steps 20 --controller wbc > runs/wbc.log 2>&1; echo "exit $?" >> runs/wbc.log' > /dev/null 2>&1 &
-  echo $! > runs/wbc.pid
+start_validation() {  # CONTROLLER (wbc|pd): the library's validation in its own process session
+  # (it outlives a time-limited call while the machine stays up); log runs/CONTROLLER.log
+  local c=$1
+  [ -f "runs/$c.pid" ] && return 0
+  setsid nohup bash -c "python3 -m hzdjax.cli validate runs/df --steps 20 --controller $c > runs/$c.log 2>&1; echo \"exit \$?\" >> runs/$c.log" > /dev/null 2>&1 &
+  echo $! > "runs/$c.pid"
 }
+start_wbc() { start_validation wbc; }

@@ -8,8 +8,8 @@
 source benchmarks/gpu/env.sh || exit 1
 library
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-start_wbc
-setsid nohup bash -c 'python3 -m hzdjax.cli validate runs/df --steps 20 --controller pd > runs/pd.log 2>&1; echo "exit $?" >> runs/pd.log' > /dev/null 2>&1 &
+start_validation wbc
+start_validation pd
 L=$(left); B=$(( L - 60 < 300 ? L - 60 : 300 ))
 BUDGET=$B bash benchmarks/gpu/wbc_timing.sh 2>&1 | tee "$OUT/wbc_timing.log" | tail -n 25
 while { ! grep -q "^exit" runs/wbc.log || ! grep -q "^exit" runs/pd.log; } && [ "$(left)" -gt 25 ]; do sleep 5; done

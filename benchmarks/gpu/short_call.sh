@@ -11,4 +11,3 @@ if [ "$L" -gt 60 ]; then
     --steps 20 --controller wbc > "$OUT/validate_wbc.log" 2>&1
   tail -n 30 "$OUT/validate_wbc.log"; cp runs/df/validation_wbc.csv "$OUT/" 2>/dev/null
 fi
-rm -f "$OUT"/config.resolved.yaml
