@@ -79,12 +79,12 @@ def profile(prob, Z0, P, chunk):
     one_n, one_m = jnp.ones(nlp.n), jnp.full(nlp.m, 1e-2)
     fac = jax.jit(jax.vmap(lambda b: kkt.factor(nlp, b, one_n, one_m)))
     F = fac(blk)
-    sol = jax.jit(jax.vmap(lambda f: kkt.solve(nlp, f, jnp.ones(nlp.n + nlp.m))))
+    sol = jax.jit(jax.vmap(lambda b, f: kkt.solve(nlp, b, f, jnp.ones(nlp.n + nlp.m))))
     ev = jax.jit(jax.vmap(nlp.evaluate))
     return {
         "blocks_ms": 1e3 * _timeit(blocks, Z, Y, Pp),
         "factor_ms": 1e3 * _timeit(fac, blk),
-        "kkt_solve_ms": 1e3 * _timeit(sol, F),
+        "kkt_solve_ms": 1e3 * _timeit(sol, blk, F),
         "evaluate_ms": 1e3 * _timeit(ev, Z, Pp),
         "batch": int(Z.shape[0]),
     }

@@ -152,7 +152,7 @@ def test_kkt_solve_matches_dense(prob, batch):
     K = kkt.dense(nlp, blk, zd, dd)
     assert np.abs(K - K.T).max() < 1e-10
     r = rng.normal(size=nlp.n + nlp.m)
-    u = np.asarray(kkt.solve(nlp, kkt.factor(nlp, blk, zd, dd), jnp.asarray(r)))
+    u = np.asarray(kkt.solve(nlp, blk, kkt.factor(nlp, blk, zd, dd), jnp.asarray(r)))
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
 
 

@@ -296,10 +296,10 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
     def attempt(dw):
         zd = Sz + dw
         fac = kkt.factor(nlp, blk, zd, D)
-        u = kkt.solve(nlp, fac, rhs)
+        u = kkt.solve(nlp, blk, fac, rhs)
         for _ in range(o.refine):
-            u = u + kkt.solve(nlp, fac, rhs - kkt.matvec(nlp, blk, zd, D, u))
-        un = kkt.solve(nlp, fac, rhs_n)
+            u = u + kkt.solve(nlp, blk, fac, rhs - kkt.matvec(nlp, blk, zd, D, u))
+        un = kkt.solve(nlp, blk, fac, rhs_n)
         t = u[:n] - un[:n]
         Jt = kkt.jac_vec(nlp, blk, t)
         curv = t @ (kkt.hess_vec(nlp, blk, t) + zd * t) + jnp.sum(Ss * Jt**2)

@@ -16,7 +16,10 @@ Notation:
   (E_k, (nb, nG)): block tridiagonal plus an arrowhead. Elimination runs k = 0 .. K-1
   (Schur complements S_k = A_kk - fill, LU with partial pivoting per block), then G. Each
   stage's blocks are assembled inside the elimination from its derivative blocks, so the
-  assembled KKT matrix is never stored: only its factor.
+  assembled KKT matrix is never stored: only its factor. The factor keeps the pivots' LU and,
+  of the couplings, only the fill the elimination adds to E_k's link rows (nlink x nG a
+  stage); the solves rebuild C_k and E_k from the derivative blocks, which the solver holds
+  anyway (refinement, curvature test): a stored E_k would be K x nb x nG (11 MB a Digit gait).
 """
 
 from __future__ import annotations
@@ -34,8 +37,7 @@ from hzdjax.collocation.nlp import StageBlocks, StageNLP
 class Factor(NamedTuple):
     lu: jnp.ndarray  # (K, nb, nb) LU of the Schur pivots S_k
     piv: jnp.ndarray  # (K, nb)
-    C: jnp.ndarray  # (K, nb, nlink)
-    E: jnp.ndarray  # (K, nb, nG) E_k with the fill of earlier eliminations
+    fill: jnp.ndarray  # (K, nlink, nG) the fill of earlier eliminations in E_k's link rows
     G_lu: jnp.ndarray  # (nG, nG) LU of the final Schur complement
     G_piv: jnp.ndarray
 
@@ -99,18 +101,23 @@ def _final_block(nlp: StageNLP, blk: StageBlocks, dgd, dbd) -> jnp.ndarray:
     return G + jnp.diag(jnp.concatenate([dgd, -dbd]))
 
 
-def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, prev_ll, prev_lt, k):
-    """Stage k's KKT blocks (A_k, C_k, E_k) from its derivative blocks (Hk, Jk), its
-    diagonals, and the previous stage's link blocks of H (zero for k = 0)."""
+def _stage(blk: StageBlocks, k):
+    """Stage k's derivative blocks (H_k, Jc_k), indexed in place: as scanned inputs, a
+    vmapped batch's H and Jc (batch-major) would first be copied whole into stage-major
+    order (17 MB a Digit gait, at the solver's peak)."""
+    Hk = jax.lax.dynamic_index_in_dim(blk.H, k, 0, keepdims=False)
+    return Hk, jax.lax.dynamic_index_in_dim(blk.Jc, k, 0, keepdims=False)
+
+
+def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
+    """Stage k's couplings before any elimination: C_k (nb, nlink) to the next stage's link
+    columns and E_k (nb, nG) to the final block, from its derivative blocks and the previous
+    stage's link-theta block of H (zero for k = 0)."""
     K, nx, nl, nt, ng = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng
     ncs, nG = nlp.ncs, nlp.ng + nlp.ncb
     ix, il, it = slice(0, nx), slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
     first, last = (k == 0).astype(Hk.dtype), (k == K - 1).astype(Hk.dtype)
     link, th = jnp.asarray(nlp.link_g, int), jnp.arange(nt)
-    Hxx = Hk[ix, ix] + jnp.diag(dxd) + first * blk.Hb[:nx, :nx]
-    Hxx = Hxx.at[:nl, :nl].add(prev_ll)
-    Jx = Jk[:, ix]
-    A = jnp.block([[Hxx, Jx.T], [Jx, -jnp.diag(dyd)]])
     to_link = jnp.concatenate([Hk[ix, il], Jk[:, il]], 0)  # the stage's link columns
     C = (1.0 - last) * to_link  # the next stage's, or (last stage) the final block's
     Et = jnp.concatenate([Hk[ix, it].at[:nl].add(prev_lt), Jk[:, it]], 0)  # theta columns
@@ -118,7 +125,29 @@ def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, prev_ll, prev_
     E = E.at[:, link].add(last * to_link)
     E = E.at[:nx, :ng].add(first * blk.Hb[:nx, nx:])
     E = E.at[:nx, ng:].add(first * blk.Jb[:, :nx].T)
-    return A, C, E
+    return C, E
+
+
+def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, prev_ll, prev_lt, k):
+    """Stage k's KKT blocks (A_k, C_k, E_k) from its derivative blocks (Hk, Jk), its
+    diagonals, and the previous stage's link blocks of H (zero for k = 0)."""
+    nx, nl = nlp.nx, nlp.nlink
+    first = (k == 0).astype(Hk.dtype)
+    Hxx = Hk[:nx, :nx] + jnp.diag(dxd) + first * blk.Hb[:nx, :nx]
+    Hxx = Hxx.at[:nl, :nl].add(prev_ll)
+    Jx = Jk[:, :nx]
+    A = jnp.block([[Hxx, Jx.T], [Jx, -jnp.diag(dyd)]])
+    return (A, *_couplings(nlp, blk, Hk, Jk, prev_lt, k))
+
+
+def _solve_couplings(nlp: StageNLP, blk: StageBlocks, fill, k):
+    """Stage k's C_k and E_k as the factorisation eliminated with them (E_k with its fill)."""
+    nx, nl, nt = nlp.nx, nlp.nlink, nlp.ntheta
+    Hk, Jk = _stage(blk, k)
+    Hp = jax.lax.dynamic_index_in_dim(blk.H, jnp.maximum(k - 1, 0), 0, keepdims=False)
+    prev_lt = jnp.where(k > 0, Hp[nx : nx + nl, nx + nl : nx + nl + nt], 0.0)
+    C, E = _couplings(nlp, blk, Hk, Jk, prev_lt, k)
+    return C, E.at[:nl].add(fill)
 
 
 def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Factor:
@@ -136,11 +165,7 @@ def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Factor:
     def body(carry, inp):
         fill_A, fill_E, G, prev_ll, prev_lt = carry
         dx, dy, k = inp
-        # stage k's blocks indexed in place: as scanned inputs, a vmapped batch's H and Jc
-        # (batch-major) would first be copied whole into stage-major order (17 MB a Digit
-        # gait, at the solver's peak)
-        Hk = jax.lax.dynamic_index_in_dim(blk.H, k, 0, keepdims=False)
-        Jk = jax.lax.dynamic_index_in_dim(blk.Jc, k, 0, keepdims=False)
+        Hk, Jk = _stage(blk, k)
         A, C, E = _stage_kkt(nlp, blk, Hk, Jk, dx, dy, prev_ll, prev_lt, k)
         S = A.at[:nl, :nl].add(fill_A)
         E = E.at[:nl].add(fill_E)
@@ -149,19 +174,20 @@ def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Factor:
         XC, XE = X[:, :nl], X[:, nl:]
         # the next pivot's link block and coupling; the final block
         carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE, Hk[il, il], Hk[il, it])
-        return carry, (lu, piv, C, E)
+        return carry, (lu, piv, fill_E)
 
     dt = G0.dtype
     init = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt), G0, jnp.zeros((nl, nl), dt),
             jnp.zeros((nl, nt), dt))  # fmt: skip
     xs = (dxd, dyd, jnp.arange(K))
-    (_, _, G, _, _), (lu, piv, C, E) = jax.lax.scan(body, init, xs)
+    (_, _, G, _, _), (lu, piv, fill) = jax.lax.scan(body, init, xs)
     G_lu, G_piv = jsl.lu_factor(G)
-    return Factor(lu, piv, C, E, G_lu, G_piv)
+    return Factor(lu, piv, fill, G_lu, G_piv)
 
 
-def solve(nlp: StageNLP, fac: Factor, r: jnp.ndarray) -> jnp.ndarray:
-    """Solve the KKT system for a right-hand side r = [r_z (n), r_y (m)] (flat order)."""
+def solve(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray) -> jnp.ndarray:
+    """Solve the KKT system factored by ``factor(nlp, blk, ...)`` for a right-hand side
+    r = [r_z (n), r_y (m)] (flat order)."""
     K, nx, ncs, nl = nlp.K, nlp.nx, nlp.ncs, nlp.nlink
     n = nlp.n
     rz, ry = r[:n], r[n:]
@@ -170,20 +196,23 @@ def solve(nlp: StageNLP, fac: Factor, r: jnp.ndarray) -> jnp.ndarray:
 
     def fwd(carry, inp):
         fill_r, rG = carry
-        lu, piv, C, E, rk = inp
+        lu, piv, fill, rk, k = inp
+        C, E = _solve_couplings(nlp, blk, fill, k)
         rk = rk.at[:nl].add(fill_r)
         xr = jsl.lu_solve((lu, piv), rk)
         return (-C.T @ xr, rG - E.T @ xr), rk
 
-    (_, rG), Rm = jax.lax.scan(fwd, (jnp.zeros(nl, r.dtype), rG), (*fac[:4], R))
+    ks = jnp.arange(K)
+    (_, rG), Rm = jax.lax.scan(fwd, (jnp.zeros(nl, r.dtype), rG), (*fac[:3], R, ks))
     uG = jsl.lu_solve((fac.G_lu, fac.G_piv), rG)
 
     def bwd(u_next_link, inp):
-        lu, piv, C, E, rk = inp
+        lu, piv, fill, rk, k = inp
+        C, E = _solve_couplings(nlp, blk, fill, k)
         uk = jsl.lu_solve((lu, piv), rk - C @ u_next_link - E @ uG)
         return uk[:nl], uk
 
-    _, U = jax.lax.scan(bwd, jnp.zeros(nl, r.dtype), (*fac[:4], Rm), reverse=True)
+    _, U = jax.lax.scan(bwd, jnp.zeros(nl, r.dtype), (*fac[:3], Rm, ks), reverse=True)
     dz = jnp.concatenate([U[:, :nx].reshape(-1), uG[: nlp.ng]])
     dy = jnp.concatenate([U[:, nx:].reshape(-1), uG[nlp.ng :]])
     return jnp.concatenate([dz, dy])
