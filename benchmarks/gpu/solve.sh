@@ -1,9 +1,12 @@
 # bench_solve: the 11 x 11 Digit grid on the GPU against a 16-process IPOPT pool. cyipopt
-# (a Python 3.12 wheel built against the system IPOPT) and its shared libraries travel in
-# .ipopt/ (.ipopt/*.whl, .ipopt/lib/: libipopt, MUMPS, SCOTCH, LAPACK, BLAS, gfortran, quadmath).
+# (a Python 3.12 wheel built against Debian 12's IPOPT 3.11.9) and its shared libraries travel
+# in .ipopt/ (carry [".whl", ".ipopt"]: .ipopt/*.whl, .ipopt/lib.tar.xz of lib/: libipopt,
+# MUMPS (sequential), SCOTCH, OpenBLAS (serial) as libblas/liblapack, gfortran, quadmath;
+# xz-compressed so that both fit the 64 MiB a call carries).
 source benchmarks/gpu/env.sh || exit 1
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .ipopt/*.whl || exit 1
-export LD_LIBRARY_PATH=$PWD/.ipopt/lib:$LD_LIBRARY_PATH
+mkdir -p /tmp/ipopt && tar xJf .ipopt/lib.tar.xz -C /tmp/ipopt || exit 1
+export LD_LIBRARY_PATH=/tmp/ipopt/lib:$LD_LIBRARY_PATH
 python3 -c "import cyipopt; print('cyipopt', cyipopt.__version__)" || exit 1
 # ONE=1: beside it (spare cores, no memory preallocated), the one-program driver's compile
 # time, for the split driver's (bench_solve's default) to be compared with on the same
