@@ -296,10 +296,11 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
     def attempt(dw):
         zd = Sz + dw
         fac = kkt.factor(nlp, blk, zd, D)
-        u = kkt.solve(nlp, blk, fac, rhs)
-        for _ in range(o.refine):
-            u = u + kkt.solve(nlp, blk, fac, rhs - kkt.matvec(nlp, blk, zd, D, u))
-        un = kkt.solve(nlp, blk, fac, rhs_n)
+        # the step and its normal component in one solve (two right-hand sides: one copy of
+        # the solve's code, its couplings rebuilt once), then the refinement's, in a loop
+        u, un = jax.vmap(lambda r: kkt.solve(nlp, blk, fac, r))(jnp.stack([rhs, rhs_n]))
+        u = jax.lax.fori_loop(0, o.refine, lambda _, u: u + kkt.solve(
+            nlp, blk, fac, rhs - kkt.matvec(nlp, blk, zd, D, u)), u)  # fmt: skip
         t = u[:n] - un[:n]
         Jt = kkt.jac_vec(nlp, blk, t)
         curv = t @ (kkt.hess_vec(nlp, blk, t) + zd * t) + jnp.sum(Ss * Jt**2)
