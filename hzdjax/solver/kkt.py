@@ -128,10 +128,19 @@ def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
     return C, E
 
 
-def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, prev_ll, prev_lt, k):
+def _prev_link(nlp: StageNLP, blk: StageBlocks, k):
+    """The previous stage's link-link and link-theta blocks of H (zero for k = 0)."""
+    nx, nl, nt = nlp.nx, nlp.nlink, nlp.ntheta
+    Hp = jax.lax.dynamic_index_in_dim(blk.H, jnp.maximum(k - 1, 0), 0, keepdims=False)
+    Hp = jnp.where(k > 0, Hp[nx : nx + nl], 0.0)
+    return Hp[:, nx : nx + nl], Hp[:, nx + nl : nx + nl + nt]
+
+
+def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, k):
     """Stage k's KKT blocks (A_k, C_k, E_k) from its derivative blocks (Hk, Jk), its
-    diagonals, and the previous stage's link blocks of H (zero for k = 0)."""
+    diagonals, and the previous stage's link blocks of H."""
     nx, nl = nlp.nx, nlp.nlink
+    prev_ll, prev_lt = _prev_link(nlp, blk, k)
     first = (k == 0).astype(Hk.dtype)
     Hxx = Hk[:nx, :nx] + jnp.diag(dxd) + first * blk.Hb[:nx, :nx]
     Hxx = Hxx.at[:nl, :nl].add(prev_ll)
@@ -142,12 +151,9 @@ def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, prev_ll, prev_
 
 def _solve_couplings(nlp: StageNLP, blk: StageBlocks, fill, k):
     """Stage k's C_k and E_k as the factorisation eliminated with them (E_k with its fill)."""
-    nx, nl, nt = nlp.nx, nlp.nlink, nlp.ntheta
     Hk, Jk = _stage(blk, k)
-    Hp = jax.lax.dynamic_index_in_dim(blk.H, jnp.maximum(k - 1, 0), 0, keepdims=False)
-    prev_lt = jnp.where(k > 0, Hp[nx : nx + nl, nx + nl : nx + nl + nt], 0.0)
-    C, E = _couplings(nlp, blk, Hk, Jk, prev_lt, k)
-    return C, E.at[:nl].add(fill)
+    C, E = _couplings(nlp, blk, Hk, Jk, _prev_link(nlp, blk, k)[1], k)
+    return C, E.at[: nlp.nlink].add(fill)
 
 
 def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Factor:
@@ -155,32 +161,30 @@ def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Factor:
     inside the elimination, so the assembled matrix never exists whole: only the factor).
     dz_diag (n,) = Sigma + dw is added to the primal diagonal, -dy_diag (m,) (= -D) to the
     dual diagonal."""
-    K, nx, nl, nt, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ncs
-    il, it = slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
+    K, nx, nl, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ncs
     dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
     dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
     G0 = _final_block(nlp, blk, dgd, dbd)
     nG = G0.shape[0]
 
     def body(carry, inp):
-        fill_A, fill_E, G, prev_ll, prev_lt = carry
+        fill_A, fill_E, G = carry
         dx, dy, k = inp
         Hk, Jk = _stage(blk, k)
-        A, C, E = _stage_kkt(nlp, blk, Hk, Jk, dx, dy, prev_ll, prev_lt, k)
+        A, C, E = _stage_kkt(nlp, blk, Hk, Jk, dx, dy, k)
         S = A.at[:nl, :nl].add(fill_A)
         E = E.at[:nl].add(fill_E)
         lu, piv = jsl.lu_factor(S)
         X = jsl.lu_solve((lu, piv), jnp.concatenate([C, E], 1))
         XC, XE = X[:, :nl], X[:, nl:]
         # the next pivot's link block and coupling; the final block
-        carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE, Hk[il, il], Hk[il, it])
+        carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE)
         return carry, (lu, piv, fill_E)
 
     dt = G0.dtype
-    init = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt), G0, jnp.zeros((nl, nl), dt),
-            jnp.zeros((nl, nt), dt))  # fmt: skip
+    init = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt), G0)
     xs = (dxd, dyd, jnp.arange(K))
-    (_, _, G, _, _), (lu, piv, fill) = jax.lax.scan(body, init, xs)
+    (_, _, G), (lu, piv, fill) = jax.lax.scan(body, init, xs)
     G_lu, G_piv = jsl.lu_factor(G)
     return Factor(lu, piv, fill, G_lu, G_piv)
 
