@@ -29,3 +29,6 @@ start_validation() {  # CONTROLLER (wbc|pd): the library's validation in its own
   echo $! > "runs/$c.pid"
 }
 start_wbc() { start_validation wbc; }
+validations_done() {  # both background validations (wbc, pd) have exited
+  grep -q "^exit" runs/wbc.log 2>/dev/null && grep -q "^exit" runs/pd.log 2>/dev/null
+}

@@ -3,12 +3,11 @@
 # CSVs, then bench_rollout on the library (MJX against 16 MuJoCo C processes, PD controller)
 # with the time left, if the GPU is free by then.
 source benchmarks/gpu/env.sh || exit 1
-done_all() { grep -q "^exit" runs/wbc.log 2>/dev/null && grep -q "^exit" runs/pd.log 2>/dev/null; }
-while ! done_all && [ "$(left)" -gt 20 ]; do sleep 5; done
+while ! validations_done && [ "$(left)" -gt 20 ]; do sleep 5; done
 echo "== WBC"; tail -n 30 runs/wbc.log; echo "== PD"; tail -n 30 runs/pd.log
 cp runs/wbc.log runs/pd.log runs/df/validation*.csv "$OUT/" 2>/dev/null
 L=$(left)
-if done_all && [ "$L" -gt 150 ]; then
+if validations_done && [ "$L" -gt 150 ]; then
   timeout "$L" python3 benchmarks/bench_rollout.py runs/df --steps 20 --procs 16 --segment 3 \
     --mjx-budget $((L * 2 / 5)) --c-budget $((L / 4)) --out "$OUT/bench_rollout.json" 2>&1 \
     | tee "$OUT/bench_rollout.log" | tail -n 40

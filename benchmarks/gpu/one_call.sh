@@ -12,7 +12,7 @@ start_validation wbc
 start_validation pd
 L=$(left); B=$(( L - 60 < 300 ? L - 60 : 300 ))
 BUDGET=$B bash benchmarks/gpu/wbc_timing.sh 2>&1 | tee "$OUT/wbc_timing.log" | tail -n 25
-while { ! grep -q "^exit" runs/wbc.log || ! grep -q "^exit" runs/pd.log; } && [ "$(left)" -gt 25 ]; do sleep 5; done
+while ! validations_done && [ "$(left)" -gt 25 ]; do sleep 5; done
 echo "== WBC"; tail -n 30 runs/wbc.log; echo "== PD"; tail -n 30 runs/pd.log
 mkdir -p runs/pack && cp runs/wbc.log runs/pd.log runs/df/validation*.csv runs/df/heatmap_*.png "$OUT"/*.log "$OUT"/*.json "$OUT"/*.csv "$OUT"/*.yaml runs/pack/ 2>/dev/null
 rm -f "$OUT"/*.csv "$OUT"/*.yaml "$OUT"/wbc_timing.log
