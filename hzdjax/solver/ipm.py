@@ -575,10 +575,11 @@ class IpmSolver:
     running, they go on in a batch of that size (gathered, solved, scattered back), so the
     last slow points of a chunk no longer pay for the whole chunk's width at every
     iteration. The small batch's programs compile in a background thread during the
-    chunk's solve (or read the persistent cache); until they are ready the chunk goes on at
-    full width (if their compilation fails, to its end). The points are independent, so the
-    compaction changes no iterate beyond the rounding of another batch width. None:
-    ``tail_size`` (on accelerators, chunks of 32 or more); 0: off.
+    chunk's compilation and solve (traced as soon as the chunk's programs are lowered,
+    while XLA compiles those; or read from the persistent cache); until they are ready the
+    chunk goes on at full width (if their compilation fails, to its end). The points are
+    independent, so the compaction changes no iterate beyond the rounding of another batch
+    width. None: ``tail_size`` (on accelerators, chunks of 32 or more); 0: off.
 
     ``devices`` (None: one device, the default one; ``"all"``, N or a list): with more than
     one, a chunk's batch axis is split over them (``jax.shard_map`` over a one-axis Mesh);
@@ -623,7 +624,7 @@ class IpmSolver:
         return jax.jit(fn, in_shardings=tuple(NamedSharding(mesh, s) for s in specs),
                        out_shardings=NamedSharding(mesh, Spec("batch")))  # fmt: skip
 
-    def _split_programs(self, o: IpmOptions, Z0, P):
+    def _split_programs(self, o: IpmOptions, Z0, P, lowered=None):
         """The split driver's programs for these shapes, compiled ahead of time, and the
         seconds their compilation took (the first time): ``start(Z0, P)``, one program
         per part of ``StageNLP.blocks_pre`` (:func:`pre_blocks`; the gait NLP's: the node
@@ -631,7 +632,9 @@ class IpmSolver:
         ``pre(states, P)``, and ``step(states, pre, P)`` (:func:`split_step`). Each is
         compiled in a thread of its own as soon as it is lowered: XLA compiles one program
         on one core, so they compile side by side (and beside the next one's tracing),
-        where the one-program driver compiles all of the code on one core."""
+        where the one-program driver compiles all of the code on one core. ``lowered``
+        (a callable, if given): called once every program is lowered, while they compile
+        (the host's Python is idle then: the tail batch's tracing goes there)."""
         key = (o, "split", Z0.shape, P.shape)
         if key in self._fns:
             return self._fns[key]
@@ -663,6 +666,8 @@ class IpmSolver:
             lo_step = stp.lower(st, tuple(infos), P)
             jobs.append(ex.submit(compile_, "step", lo_step))
             t_lower = time.perf_counter() - t0
+            if lowered is not None:
+                lowered()
             res = [j.result() for j in jobs]
         out = (res[0], _Pre(res[1:-1]), res[-1])
         times = {"lower_s": t_lower, "compile_s": time.perf_counter() - t0,
@@ -710,10 +715,11 @@ class IpmSolver:
         an iteration, the batch's statuses read after each (a few bytes: the device stays
         busy with the next dispatch); stopped points are carried unchanged, as in the
         while_loop, so the iterates are those of the one-program driver."""
-        start, pre, stp = self._split_programs(o, Z0, P)[0]
-        self.last_tail = None
         T = self.tail_size(Z0.shape[0])
-        small = self._tail_programs(o, Z0[:T], P[:T]) if T else None
+        tail = (lambda: self._tail_programs(o, Z0[:T], P[:T])) if T else None
+        start, pre, stp = self._split_programs(o, Z0, P, lowered=tail)[0]
+        self.last_tail = None
+        small = tail() if T else None
         st = start(Z0, P)
         full, idx, k = None, None, Z0.shape[0]  # full: the batch's state while a tail runs
 
@@ -778,10 +784,11 @@ class IpmSolver:
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
         if self.split:
-            times = dict(self._split_programs(o, Z0, P)[1])
             T = self.tail_size(Z0.shape[0])
-            if T:  # started here, in the background; waited for only if asked
-                small = self._tail_programs(o, Z0[:T], P[:T])
+            tail = (lambda: self._tail_programs(o, Z0[:T], P[:T])) if T else None
+            times = dict(self._split_programs(o, Z0, P, lowered=tail)[1])
+            if T:  # started once the chunk's programs were lowered; waited for only if asked
+                small = tail()
                 if wait_tail:
                     times["tail"] = {"batch": T, **small.result()[1]}
             return times

@@ -78,6 +78,38 @@ def solve_chunk(problem, P, Z0, backend: str, options: SolveOptions) -> list[Sol
     return list(solver.solve_batch(Z0, P))
 
 
+def compile_ahead(problem, P, backend: str, options: SolveOptions):
+    """Start compiling the jax backend's solver for chunks like ``P`` (B, 4) in a thread of
+    its own, so that the chunk's initial guesses are computed while XLA compiles (the
+    solver's programs need only the chunk's shapes). Returns a callable that waits for the
+    compilation (and raises what it raised); for the ipopt backend, one that does nothing."""
+    if backend != "jax":
+        return lambda: None
+    import threading
+
+    P = np.asarray(P, float)
+    solver = _jax_solver(problem, P[0], options)
+    B = max(len(P), options.batch or 0)
+    Z0, Pb = np.zeros((B, problem.nlp.n)), np.repeat(P[:1], B, 0)
+    err = []
+
+    def work():
+        try:
+            solver.compile(Z0, Pb)
+        except BaseException as e:  # noqa: BLE001 (raised by whoever waits)
+            err.append(e)
+
+    thread = threading.Thread(target=work, name="hzdjax-compile", daemon=True)
+    thread.start()
+
+    def wait():
+        thread.join()
+        if err:
+            raise err[0]
+
+    return wait
+
+
 def _cached(problem, key, build):
     k = (id(problem), *key)
     if k not in _SOLVERS:

@@ -455,7 +455,7 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
     _print_header(s, progress)
     bar = Progress(s.grid.size, len(s.plan.chunks), progress)
     done = n_solved = 0
-    solve_wall = 0.0
+    solve_wall, compiled = 0.0, None
     try:
         for c, pts in enumerate(s.plan.chunks):
             path = chunk_path(out, c)
@@ -467,7 +467,12 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
             data = load_checkpoint(path, pts, key, cfg.file) if path.is_file() else None
             t, solved = time.perf_counter(), 0
             if data is None:
+                # the first chunk solved here: the solver compiles while its guesses are made
+                compiled = compiled or backends.compile_ahead(
+                    s.problem, s.grid.targets()[pts], s.cfg.solver.backend, opts
+                )
                 Z0, src = warm_starts(s, pts, res)
+                compiled()
                 sols = backends.solve_chunk(
                     s.problem, s.grid.targets()[pts], Z0, s.cfg.solver.backend, opts
                 )
