@@ -32,6 +32,7 @@ import multiprocessing as mp
 import os
 import platform
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -232,11 +233,30 @@ def main(argv=None) -> int:
     pts, P = grid(args, prob)
     B = len(pts)
     chunk = args.chunk or B
+    opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
+                          constr_viol_tol=args.constr_viol_tol)  # fmt: skip
+    solver = ipm.IpmSolver(prob.nlp, P[0], opts, split=False if args.one_program else None)
+    # the solver's programs for the chunk, lowered then compiled ahead of time (split: the
+    # start, the node derivatives and the rest of an iteration, compiled side by side;
+    # --one-program: the start and the loop, the loop the same for a whole solve and for
+    # --progress segments), in a thread: they need the chunk's shapes only, so the generic
+    # guesses are made meanwhile, as `hzdjax sweep` does for its first chunk
     t0 = time.perf_counter()
+    zc, pc = jnp.zeros((chunk, prob.nlp.n)), jnp.asarray(P[np.minimum(np.arange(chunk), B - 1)])
+    ct, ct_err = {}, []
+
+    def compile_():
+        try:
+            ct.update(solver.compile(zc, pc))
+        except BaseException as e:  # noqa: BLE001 (raised below)
+            ct_err.append(e)
+
+    compiling = threading.Thread(target=compile_, daemon=True)
+    compiling.start()
     # --compile-only needs the shapes alone: no guesses to compute
     Z0 = np.zeros((B, prob.nlp.n)) if args.compile_only else generic_guess_batch(prob, P)
     t_guess = time.perf_counter() - t0
-    print(f"{B} points, generic guesses in {t_guess:.1f} s", flush=True)
+    print(f"{B} points, generic guesses in {t_guess:.1f} s (beside the compilation)", flush=True)
 
     def job(i):  # an IPOPT process's work: point i of the grid
         return (args.robot, args.intervals, Z0[i], P[i], args.max_iter, args.tol,
@@ -247,18 +267,9 @@ def main(argv=None) -> int:
         with _cpu_env():
             warm = mp.get_context("spawn").Process(target=_ipopt_warm, args=(job(0),))
             warm.start()
-    opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
-                          constr_viol_tol=args.constr_viol_tol)  # fmt: skip
-    solver = ipm.IpmSolver(prob.nlp, P[0], opts, split=False if args.one_program else None)
-    zc, pc = jnp.asarray(Z0[:chunk]), jnp.asarray(P[:chunk])
-    if zc.shape[0] < chunk:
-        zc = jnp.concatenate([zc, jnp.repeat(zc[-1:], chunk - zc.shape[0], 0)])
-        pc = jnp.concatenate([pc, jnp.repeat(pc[-1:], chunk - pc.shape[0], 0)])
-    # the solver's programs for the chunk, lowered then compiled ahead of time (split: the
-    # start, the node derivatives and the rest of an iteration, compiled side by side;
-    # --one-program: the start and the loop, the loop the same for a whole solve and for
-    # --progress segments)
-    ct = solver.compile(zc, pc)
+    compiling.join()
+    if ct_err:
+        raise ct_err[0]
     t_lower, t_compile = ct["lower_s"], ct["compile_s"]
     driver = "split" if solver.split else "one-program"
     progress = None
@@ -298,6 +309,7 @@ def main(argv=None) -> int:
     # cache (jit's cache is not AOT's)
     sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress, segment=args.progress)
     t_first = time.perf_counter() - t2
+    t_end_to_end = time.perf_counter() - t0
     tail_first = solver.last_tail
     print(f"first solve {t_first:.1f} s (tail compaction: {tail_first})", flush=True)
     if args.repeat:
@@ -315,7 +327,8 @@ def main(argv=None) -> int:
         "compile_s": t_compile, "lower_s": t_lower, "driver": driver, "compile_times": ct,
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,
         "wall_with_compile_s": t_compile + t_first,  # a cold run: the first call
-        "guess_s": t_guess,
+        "guess_s": t_guess,  # made beside the compilation
+        "wall_end_to_end_s": t_end_to_end,  # guesses, compilation and the first solve
         "tail_batch": solver.tail_size(chunk), "tail_first_call": tail_first,
         "tail_last_call": solver.last_tail,  # (iteration, points) of the compaction, if any
         "gaits_per_s": B / t_solve,
