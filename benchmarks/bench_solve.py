@@ -32,7 +32,6 @@ import multiprocessing as mp
 import os
 import platform
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -243,16 +242,7 @@ def main(argv=None) -> int:
     # guesses are made meanwhile, as `hzdjax sweep` does for its first chunk
     t0 = time.perf_counter()
     zc, pc = jnp.zeros((chunk, prob.nlp.n)), jnp.asarray(P[np.minimum(np.arange(chunk), B - 1)])
-    ct, ct_err = {}, []
-
-    def compile_():
-        try:
-            ct.update(solver.compile(zc, pc))
-        except BaseException as e:  # noqa: BLE001 (raised below)
-            ct_err.append(e)
-
-    compiling = threading.Thread(target=compile_, daemon=True)
-    compiling.start()
+    compiled = solver.compile_in_thread(zc, pc)
     # --compile-only needs the shapes alone: no guesses to compute
     Z0 = np.zeros((B, prob.nlp.n)) if args.compile_only else generic_guess_batch(prob, P)
     t_guess = time.perf_counter() - t0
@@ -267,9 +257,7 @@ def main(argv=None) -> int:
         with _cpu_env():
             warm = mp.get_context("spawn").Process(target=_ipopt_warm, args=(job(0),))
             warm.start()
-    compiling.join()
-    if ct_err:
-        raise ct_err[0]
+    ct = compiled()
     t_lower, t_compile = ct["lower_s"], ct["compile_s"]
     driver = "split" if solver.split else "one-program"
     progress = None

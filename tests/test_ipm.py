@@ -71,6 +71,18 @@ def test_batch_independent(prob, batch, ipm_solutions):
     np.testing.assert_allclose(one.z, sols[1].z, rtol=0, atol=1e-12)
 
 
+def test_compile_in_thread(prob, batch, ipm_solutions):
+    """compile_in_thread's waiter returns compile's times (the programs for these shapes,
+    compiled by the fixture's solve: read from the solver, no new compilation), and raises
+    what the thread raised (guesses of the wrong width)."""
+    solver, _ = ipm_solutions
+    times = solver.compile_in_thread(*batch)()
+    assert {"lower_s", "compile_s"} <= set(times)
+    wrong = solver.compile_in_thread(np.zeros((len(batch[0]), prob.nlp.n + 1)), batch[1])
+    with pytest.raises(Exception):  # noqa: B017, PT011 (whatever tracing raises)
+        wrong()
+
+
 @pytest.mark.slow  # a non-default driver; ~90 s of compilation
 def test_segmented_driver_same_iterates(prob, batch, ipm_solutions):
     """The one-program driver (the whole loop on the device, split=False) run 7 iterations

@@ -801,6 +801,32 @@ class IpmSolver:
         lo_run.compile()  # jit's cache is not AOT's: the solve reads the persistent cache
         return {"lower_s": t_lower, "compile_s": time.perf_counter() - t0}
 
+    def compile_in_thread(self, Z0, P, options: IpmOptions | None = None):
+        """:meth:`compile` in a thread of its own, so that the caller's work (a chunk's
+        initial guesses) goes on meanwhile; the programs need Z0's and P's shapes only.
+        Returns a callable that waits for it and returns its times (or raises what it
+        raised)."""
+        import threading
+
+        out = []
+
+        def work():
+            try:
+                out.append(self.compile(Z0, P, options))
+            except BaseException as e:  # noqa: BLE001 (raised by whoever waits)
+                out.append(e)
+
+        thread = threading.Thread(target=work, name="ipm-compile", daemon=True)
+        thread.start()
+
+        def wait() -> dict:
+            thread.join()
+            if isinstance(out[0], BaseException):
+                raise out[0]
+            return out[0]
+
+        return wait
+
     def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None,
                     progress=None, segment: int = 10):  # fmt: skip
         """Solve every (z0, p) pair; returns a list of :class:`Solution` (solve_time is the

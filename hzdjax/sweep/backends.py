@@ -85,29 +85,10 @@ def compile_ahead(problem, P, backend: str, options: SolveOptions):
     compilation (and raises what it raised); for the ipopt backend, one that does nothing."""
     if backend != "jax":
         return lambda: None
-    import threading
-
     P = np.asarray(P, float)
     solver = _jax_solver(problem, P[0], options)
     B = max(len(P), options.batch or 0)
-    Z0, Pb = np.zeros((B, problem.nlp.n)), np.repeat(P[:1], B, 0)
-    err = []
-
-    def work():
-        try:
-            solver.compile(Z0, Pb)
-        except BaseException as e:  # noqa: BLE001 (raised by whoever waits)
-            err.append(e)
-
-    thread = threading.Thread(target=work, name="hzdjax-compile", daemon=True)
-    thread.start()
-
-    def wait():
-        thread.join()
-        if err:
-            raise err[0]
-
-    return wait
+    return solver.compile_in_thread(np.zeros((B, problem.nlp.n)), np.repeat(P[:1], B, 0))
 
 
 def _cached(problem, key, build):
