@@ -801,6 +801,11 @@ class IpmSolver:
         lo_run.compile()  # jit's cache is not AOT's: the solve reads the persistent cache
         return {"lower_s": t_lower, "compile_s": time.perf_counter() - t0}
 
+    def chunk_size(self, chunk: int) -> int:
+        """The batch :meth:`solve_batch` compiles for chunks of ``chunk`` points: rounded up
+        to a multiple of the devices."""
+        return -(-chunk // self.n_devices) * self.n_devices
+
     def compile_in_thread(self, Z0, P, options: IpmOptions | None = None):
         """:meth:`compile` in a thread of its own, so that the caller's work (a chunk's
         initial guesses) goes on meanwhile; the programs need Z0's and P's shapes only.
@@ -834,8 +839,7 @@ class IpmSolver:
         :meth:`solve_states`."""
         Z0, P = np.asarray(Z0, float), np.asarray(P, float)
         B = Z0.shape[0]
-        chunk = chunk or B
-        chunk = -(-chunk // self.n_devices) * self.n_devices  # a multiple of the devices
+        chunk = self.chunk_size(chunk or B)
         out = []
         for i in range(0, B, chunk):
             z, p = Z0[i : i + chunk], P[i : i + chunk]

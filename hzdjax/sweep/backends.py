@@ -87,7 +87,7 @@ def compile_ahead(problem, P, backend: str, options: SolveOptions):
         return lambda: None
     P = np.asarray(P, float)
     solver = _jax_solver(problem, P[0], options)
-    B = max(len(P), options.batch or 0)
+    B = solver.chunk_size(max(len(P), options.batch or 0))  # what solve_chunk will compile
     return solver.compile_in_thread(np.zeros((B, problem.nlp.n)), np.repeat(P[:1], B, 0))
 
 
