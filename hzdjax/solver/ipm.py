@@ -715,8 +715,7 @@ class IpmSolver:
         an iteration, the batch's statuses read after each (a few bytes: the device stays
         busy with the next dispatch); stopped points are carried unchanged, as in the
         while_loop, so the iterates are those of the one-program driver."""
-        T = self.tail_size(Z0.shape[0])
-        tail = (lambda: self._tail_programs(o, Z0[:T], P[:T])) if T else None
+        T, tail = self._tail_starter(o, Z0, P)
         start, pre, stp = self._split_programs(o, Z0, P, lowered=tail)[0]
         self.last_tail = None
         small = tail() if T else None
@@ -756,6 +755,12 @@ class IpmSolver:
             return 0
         return 1 << int(np.ceil(np.log2(B / 8)))
 
+    def _tail_starter(self, o: IpmOptions, Z0, P):
+        """(T, a callable that starts the tail batch's programs and returns their future,
+        or None when there is no tail) for a chunk of these shapes."""
+        T = self.tail_size(Z0.shape[0])
+        return T, ((lambda: self._tail_programs(o, Z0[:T], P[:T])) if T else None)
+
     def _tail_programs(self, o: IpmOptions, Z0, P):
         """A future of the split programs for the tail batch (``_split_programs``),
         compiled in a background thread of their own."""
@@ -784,8 +789,7 @@ class IpmSolver:
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
         if self.split:
-            T = self.tail_size(Z0.shape[0])
-            tail = (lambda: self._tail_programs(o, Z0[:T], P[:T])) if T else None
+            T, tail = self._tail_starter(o, Z0, P)
             times = dict(self._split_programs(o, Z0, P, lowered=tail)[1])
             if T:  # started once the chunk's programs were lowered; waited for only if asked
                 small = tail()

@@ -467,15 +467,14 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
             data = load_checkpoint(path, pts, key, cfg.file) if path.is_file() else None
             t, solved = time.perf_counter(), 0
             if data is None:
+                P_c = s.grid.targets()[pts]
                 # the first chunk solved here: the solver compiles while its guesses are made
                 compiled = compiled or backends.compile_ahead(
-                    s.problem, s.grid.targets()[pts], s.cfg.solver.backend, opts
+                    s.problem, P_c, s.cfg.solver.backend, opts
                 )
                 Z0, src = warm_starts(s, pts, res)
                 compiled()
-                sols = backends.solve_chunk(
-                    s.problem, s.grid.targets()[pts], Z0, s.cfg.solver.backend, opts
-                )
+                sols = backends.solve_chunk(s.problem, P_c, Z0, s.cfg.solver.backend, opts)
                 data = _from_solutions(sols, src)
                 save_checkpoint(path, pts, data, key)
                 solved = len(pts)
