@@ -127,8 +127,12 @@ def _cmd_validate(args) -> int:
                  progress=lambda line: print(line, flush=True))  # fmt: skip
     rate = f"{100 * v.pass_rate:.1f} %" if v.rows else "n/a"
     n_pass = sum(r["passed"] for r in v.rows)
+    phase = v.phase
+    if phase == "auto":  # each gait's own, per row
+        per = {k: len({r["gait"] for r in v.rows if r["phase"] == k}) for k in ("time", "state")}
+        phase = f"auto ({per['time']} time, {per['state']} state)"
     print(f"validated {v.n_validated} of {v.n_gaits} gaits (converged) x {len(perts)} "
-          f"perturbations, {args.steps} steps, phase {args.phase}, controller "
+          f"perturbations, {args.steps} steps, phase {phase}, controller "
           f"{args.controller}")  # fmt: skip
     print(f"{'perturbation':<32}{'rows':>6}{'passed':>8}{'pass rate':>11}")
     for p in perts:
@@ -253,7 +257,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SPEC",
         help="none (default), push:FX,FY,FZ@T:DURATION, mass:SCALE, friction:SCALE",
     )
-    v.add_argument("--phase", choices=("time", "state"), default="state", help="controller phase")
+    v.add_argument("--phase", choices=("time", "state", "auto"), default=None,
+                   help="controller phase: time (t / T), state (the hip's progress over the "
+                   "stance foot) or auto (per gait: time for short steps, state for long; "
+                   "default state for pd, auto for wbc)")  # fmt: skip
     v.add_argument("--controller", choices=("pd", "wbc"), default="pd",
                    help="pd: HZD output PD (validation.csv); wbc: whole-body QP, free-floating "
                    "flat-footed robots (validation_wbc.csv)")  # fmt: skip

@@ -162,6 +162,43 @@ def test_controller_jit_vmap(sx_state, params_state, start):
             np.testing.assert_allclose(np.asarray(b)[i], a, atol=1e-12)
 
 
+@pytest.mark.parametrize("bound", [0.0, 1e3])  # lambda T of every gait above it / below it
+def test_auto_phase_is_the_gaits_own(fivelink, five_gait, start, monkeypatch, bound):
+    """phase="auto" picks the state phase for a gait with lambda T >= AUTO_LAMBDA_T and the
+    time phase below it: its references, and the control at sampled states under jit and vmap
+    over a batch holding one gait of each kind, equal those of that phase's controller."""
+    import hzdjax.sim.control as C
+
+    monkeypatch.setattr(C, "AUTO_LAMBDA_T", bound)
+    want = "state" if bound == 0.0 else "time"
+    ctl = {k: C.make_controller(fivelink, ControlConfig(phase=k)) for k in ("auto", want)}
+    p = {k: control_params(c, fivelink, *five_gait) for k, c in ctl.items()}
+    assert float(p["auto"].state_phase) == (1.0 if want == "state" else 0.0)
+    np.testing.assert_array_equal(p["auto"].alpha, p[want].alpha)
+    np.testing.assert_array_equal(p["auto"].tau_nodes, p[want].tau_nodes)
+    rng = np.random.default_rng(1)
+    n = 3
+    S = Sensed(
+        t=jnp.asarray(rng.uniform(0.0, 0.6, n)),
+        qpos=jnp.asarray(start.qpos + 0.02 * rng.standard_normal((n, len(start.qpos)))),
+        qvel=jnp.asarray(start.qvel + 0.1 * rng.standard_normal((n, len(start.qvel)))),
+        foot_force=jnp.asarray(rng.uniform(0.0, 300.0, (n, 2))),
+        foot_x=jnp.asarray(rng.uniform(-0.4, 0.4, (n, 2))),
+        foot_y=jnp.zeros((n, 2)),
+    )
+    cs = initial_control_state()
+    other = "time" if want == "state" else "state"  # the same gait on the other phase
+    ctl_other = C.make_controller(fivelink, ControlConfig(phase=other))
+    p_other = control_params(ctl_other, fivelink, *five_gait)  # its state_phase: 1 / 0
+    mixed = ro.stack([p["auto"], p_other])
+    f = jax.jit(jax.vmap(lambda pp, s: control(ctl["auto"], pp, cs, s)[1], in_axes=(0, None)))
+    for i in range(n):
+        s = jax.tree.map(lambda a, i=i: a[i], S)
+        got = np.asarray(f(mixed, s))
+        np.testing.assert_allclose(got[0], control(ctl[want], p[want], cs, s)[1], atol=1e-12)
+        np.testing.assert_allclose(got[1], control(ctl_other, p_other, cs, s)[1], atol=1e-12)
+
+
 # ---- MJX rollouts -------------------------------------------------------------------------
 
 

@@ -28,6 +28,7 @@ COLUMNS = [
     "step_length",
     "speed",
     "perturbation",
+    "phase",
     "survived_steps",
     "mean_speed",
     "speed_error",
@@ -70,6 +71,7 @@ def validated(library):
 def test_csv_rows_and_columns(library, validated):
     assert list(validated[0]) == COLUMNS
     assert [r["perturbation"] for r in validated] == ["none", PUSH]
+    assert {r["phase"] for r in validated} == {"state"}  # the PD controller's default
     assert {r["gait"] for r in validated} == {"g00000"}
     assert float(validated[0]["step_length"]) == 0.4 and float(validated[0]["speed"]) == 0.8
     for name in ("heatmap_pass_rate.png", "heatmap_speed_error.png"):

@@ -12,7 +12,9 @@ Notation:
   foot), theta+/- its values at the gait's first and last node, dtau/dt = xdot_base /
   (theta- - theta+) (stance foot at rest); the references are then the gait's outputs
   re-fitted as Bezier curves of this phase (least squares over the nodes, same degree, end
-  values kept).
+  values kept). ``phase="auto"``: per gait, the time phase for steps with lambda T <
+  ``AUTO_LAMBDA_T`` (lambda = sqrt(g / h) of the gait's pendulum, ``ControlParams.lip_lambda``),
+  the state phase for longer ones (see ``AUTO_LAMBDA_T``).
   r(tau) = B(alpha, tau), dr/dt = B'(alpha, tau) dtau/dt, u_ff(tau): Gait.u interpolated.
   Left stance (the gait's own labelling) uses r, u_ff as they are. Right stance uses the
   mirror: with S = robot.mirror on opt coordinates and P = S restricted to the actuated
@@ -54,6 +56,13 @@ from hzdjax.errors import ConfigError
 from hzdjax.robot import Robot
 
 LEFT, RIGHT = 0, 1
+PHASES = ("time", "state", "auto")
+# phase="auto": steps with lambda T below this use the time phase, longer ones the state
+# phase. Digit under the walking QP (20 steps, 2026-12-21): the time phase walks T 0.15-0.50 s
+# (lambda T 0.5-1.6; speed within 1 %) and falls at 0.69 s and above (it speeds up 20-60 %);
+# the state phase walks 0.19-1.02 s and falls on the 0.15-0.18 s steps (7-10 % fast, the
+# swing leg lagging the phase: joint RMS 0.11-0.14 rad against the time phase's 0.06)
+AUTO_LAMBDA_T = 1.0
 FRICTION_V = 0.05  # rad/s, smoothing of the dry-friction feedforward's sign
 
 
@@ -65,7 +74,7 @@ class ControlConfig(NamedTuple):
 
     omega: float = 20.0  # rad/s PD bandwidth (per joint, scaled by its inertia)
     zeta: float = 1.0  # damping ratio
-    phase: str = "time"  # "time" or "state" (see the module notes)
+    phase: str = "time"  # "time", "state" or "auto" (per gait; see the module notes)
     touchdown_force: float = 0.05  # swing-foot normal force (fraction of m g) for touchdown
     min_phase: float = 0.5  # (t - t_td) / T before a touchdown is accepted
     fallback_phase: float = 1.5  # (t - t_td) / T at which the stance switches regardless
@@ -100,6 +109,8 @@ class ControlParams(NamedTuple):
     p_nodes: jnp.ndarray  # (nn, 2) the gait's base x, y relative to the stance foot (m)
     a_nodes: jnp.ndarray  # (nn, 2) the gait's base acceleration (world x, y; m/s^2)
     lip_lambda: jnp.ndarray  # () sqrt(g / h), h the gait's mean base height over the foot (1/s)
+    state_phase: jnp.ndarray = 1.0  # () phase="auto": 1 for the state phase, 0 for the time
+    # phase (alpha, tau_nodes are that phase's); ignored by "time" and "state"
 
 
 class ControlState(NamedTuple):
@@ -154,8 +165,8 @@ class Controller:
 
 def make_controller(robot: Robot, config: ControlConfig | None = None) -> Controller:
     config = config or ControlConfig()
-    if config.phase not in ("time", "state"):
-        raise ConfigError(None, "phase", f"expected 'time' or 'state', got {config.phase!r}")
+    if config.phase not in PHASES:
+        raise ConfigError(None, "phase", f"expected one of {PHASES}, got {config.phase!r}")
     if config.placement_law not in ("velocity", "lip"):
         got = config.placement_law
         raise ConfigError(None, "placement_law", f"expected 'velocity' or 'lip', got {got!r}")
@@ -288,7 +299,13 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     T = float(gait.T)
     rel = _base_rel_nodes(prob, gait)
     theta = rel[:, 0]
-    if ctl.config.phase == "state":
+    g = float(np.linalg.norm(np.asarray(robot.opt.gravity)))
+    h = float(np.mean(rel[:, 2]))  # the pendulum's length: the base over the stance foot
+    if not h > 0:
+        raise ConfigError(None, "gait", f"the base is not above the stance foot (mean {h:.3g} m)")
+    lam = np.sqrt(g / h)
+    use_state = uses_state_phase(ctl.config.phase, lam, T)
+    if use_state:
         sp = state_phase(prob, gait)
         alpha, tau_nodes = sp.alpha[order], sp.tau_nodes
     else:
@@ -302,18 +319,20 @@ def control_params(ctl: Controller, robot: Robot, prob, gait) -> ControlParams:
     col = lambda a, j: a[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * a[:, 0]
     torso_nodes = np.stack([col(q, "base_roll"), col(q, "base_pitch"), col(q, "base_yaw")], 1)
     height_nodes = np.stack([col(q, "base_z"), col(v, "base_z")], 1)
-    g = float(np.linalg.norm(np.asarray(opt.gravity)))
-    h = float(np.mean(rel[:, 2]))  # the pendulum's length: the base over the stance foot
-    if not h > 0:
-        raise ConfigError(None, "gait", f"the base is not above the stance foot (mean {h:.3g} m)")
     return ControlParams(
         alpha=jnp.asarray(alpha), T=jnp.asarray(T), tau_nodes=jnp.asarray(tau_nodes),
         u_nodes=jnp.asarray(np.asarray(gait.u)[:, order]), theta_plus=jnp.asarray(theta[0]),
         theta_minus=jnp.asarray(theta[-1]), kp=jnp.asarray(kp), kd=jnp.asarray(kd),
         v_nodes=jnp.asarray(v_nodes), torso_nodes=jnp.asarray(torso_nodes),
         height_nodes=jnp.asarray(height_nodes), p_nodes=jnp.asarray(rel[:, :2]),
-        a_nodes=jnp.asarray(a_nodes), lip_lambda=jnp.asarray(np.sqrt(g / h)),
+        a_nodes=jnp.asarray(a_nodes), lip_lambda=jnp.asarray(lam),
+        state_phase=jnp.asarray(float(use_state)),
     )  # fmt: skip
+
+
+def uses_state_phase(phase: str, lam: float, T: float) -> bool:
+    """Whether a gait of step T (s) and pendulum lambda (1/s) runs on the state phase."""
+    return phase == "state" or (phase == "auto" and lam * T >= AUTO_LAMBDA_T)
 
 
 def _check_outputs(robot, prob) -> None:
@@ -359,9 +378,21 @@ def initial_control_state(dtype=jnp.float64, x0=0.0) -> ControlState:
 def _phase(ctl: Controller, p: ControlParams, st: ControlState, s: Sensed):
     """(tau, dtau/dt) of the current step."""
     if ctl.config.phase == "time":
-        raw = (s.t - st.t_touchdown) / p.T
-        inside = (raw >= 0.0) & (raw <= 1.0)
-        return jnp.clip(raw, 0.0, 1.0), jnp.where(inside, 1.0 / p.T, 0.0)
+        return _time_phase(p, st, s)
+    if ctl.config.phase == "state":
+        return _state_phase(p, st, s)
+    (tt, dt), (ts, ds) = _time_phase(p, st, s), _state_phase(p, st, s)
+    use = p.state_phase > 0.5
+    return jnp.where(use, ts, tt), jnp.where(use, ds, dt)
+
+
+def _time_phase(p: ControlParams, st: ControlState, s: Sensed):
+    raw = (s.t - st.t_touchdown) / p.T
+    inside = (raw >= 0.0) & (raw <= 1.0)
+    return jnp.clip(raw, 0.0, 1.0), jnp.where(inside, 1.0 / p.T, 0.0)
+
+
+def _state_phase(p: ControlParams, st: ControlState, s: Sensed):
     span = p.theta_minus - p.theta_plus
     theta = s.qpos[0] - jnp.where(st.stance == LEFT, s.foot_x[0], s.foot_x[1])
     raw = (theta - p.theta_plus) / span

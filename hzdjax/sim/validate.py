@@ -36,6 +36,9 @@ PLACEMENT_DEFAULT = {"pd": 0.0, "wbc": 0.3}
 # the placement's integral action on the speed (per step) by default (Digit, 0.3 m at 0.6
 # m/s under the QP: speed error -7.0 % without, -1.8 % with 0.5; 27 and 29 steps in 15 s)
 INTEGRAL_DEFAULT = {"pd": 0.0, "wbc": 0.5}
+# the controller's phase by default: the QP walks short steps on the time phase and long ones
+# on the state phase (hzdjax.sim.control.AUTO_LAMBDA_T); the PD controller's stays the state's
+PHASE_DEFAULT = {"pd": "state", "wbc": "auto"}
 CPU_BATCH = 4  # gaits per call of the QP rollouts on a CPU (see _simulate)
 
 
@@ -83,6 +86,7 @@ class Validation:
     n_gaits: int  # gaits in the library
     n_validated: int  # converged gaits rolled out
     rows: list  # dicts, as in the csv
+    phase: str = "state"  # the controller's phase asked for (each row's own: its "phase")
 
     @property
     def files(self) -> tuple:
@@ -162,14 +166,15 @@ def load_gaits(path: Path, idx) -> list:
     return gaits
 
 
-def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "state",
+def validate(folder, steps: int = 20, perturbations=("none",), phase: str | None = None,
              controller: str = "pd", placement_gain=None,
              placement_integral=None, progress=None,
              placement_law: str = "velocity") -> Validation:  # fmt: skip
     """Roll out every converged gait of ``folder``'s library under ``perturbations`` (specs)
     for ``steps`` steps under ``controller`` (pd: the HZD output PD, wbc: the whole-body
-    QP); write validation.csv and the heatmaps (atomically; ``_wbc`` before the extension
-    for the QP controller). ``placement_gain``: swing-foot placement (s), default
+    QP) on ``phase`` (time, state or auto; default ``PHASE_DEFAULT[controller]``); write
+    validation.csv and the heatmaps (atomically; ``_wbc`` before the extension for the QP
+    controller). ``placement_gain``: swing-foot placement (s), default
     ``PLACEMENT_DEFAULT[controller]``; ``placement_integral``: its integral action on the
     speed (per step, ``ControlConfig.placement_integral``), default
     ``INTEGRAL_DEFAULT[controller]``; ``placement_law``: ``ControlConfig.placement_law``
@@ -182,10 +187,12 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     d = Path(folder)
     if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
         raise ConfigError(None, "--steps", f"{steps!r}: need an integer >= 1")
-    if phase not in ("time", "state"):
-        raise ConfigError(None, "--phase", f"{phase!r}: time or state")
     if controller not in CONTROLLERS:
         raise ConfigError(None, "--controller", f"{controller!r}: pd or wbc")
+    if phase is None:
+        phase = PHASE_DEFAULT[controller]
+    if phase not in ("time", "state", "auto"):
+        raise ConfigError(None, "--phase", f"{phase!r}: time, state or auto")
     if placement_gain is None:
         placement_gain = PLACEMENT_DEFAULT[controller]
     if not (np.isfinite(placement_gain) and placement_gain >= 0):
@@ -208,13 +215,15 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     idx = np.flatnonzero(lib.table["status"] == "converged")
     rows = []
     if len(idx):
-        m = _simulate(lib, idx, specs, int(steps), phase, controller, float(placement_gain),
-                      float(placement_integral), progress, placement_law)  # fmt: skip
+        m, phases = _simulate(lib, idx, specs, int(steps), phase, controller,
+                              float(placement_gain), float(placement_integral), progress,
+                              placement_law)  # fmt: skip
         for a, i in enumerate(idx):
             t = lib.table[i]
             for b, sp in enumerate(specs):
                 row = {"gait": f"g{i:05d}", **{k: float(t[k]) for k in lib.axes}}
                 row["perturbation"] = sp.text
+                row["phase"] = phases[a]
                 row |= {
                     "survived_steps": int(m.steps[a, b]),
                     "mean_speed": float(m.speed[a, b]),
@@ -234,11 +243,11 @@ def validate(folder, steps: int = 20, perturbations=("none",), phase: str = "sta
     text = _csv(list(lib.axes), rows)
     write_atomic(path, lambda f: f.write(text.encode()))
     maps = write_heatmaps(d, lib, rows, specs, controller)
-    return Validation(path, tuple(maps), len(lib), len(idx), rows)
+    return Validation(path, tuple(maps), len(lib), len(idx), rows, phase)
 
 
 def validate_library(folder, steps: int = 20, perturbations=("none",),
-                     phase: str = "state") -> Path:  # fmt: skip
+                     phase: str | None = None) -> Path:  # fmt: skip
     """:func:`validate`; returns the path of validation.csv."""
     return validate(folder, steps, perturbations, phase).csv
 
@@ -279,7 +288,7 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
               placement_gain: float = 0.0, placement_integral: float = 0.0,
               progress=None, placement_law: str = "velocity"):  # fmt: skip
     """Metrics (numpy, (n_gaits, n_perts)) of batched MJX calls (``progress``: see
-    :func:`validate`)."""
+    :func:`validate`) and each gait's phase ("time" or "state"; "auto" picks per gait)."""
     import jax
     import jax.numpy as jnp
 
@@ -328,7 +337,10 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
         t = lib.table[idx[i : i + keep]]  # chunks may stop at different lengths: metrics each
         mc = batch_metrics(o, jnp.asarray(t["step_length"]), jnp.asarray(t["speed"]), steps)
         outs.append(jax.tree.map(np.asarray, mc))
-    return jax.tree.map(lambda *a: np.concatenate(a), *outs)
+    phases = np.where(np.asarray(params.state_phase) > 0.5, "state", "time")
+    if phase != "auto":
+        phases = np.full(n, phase)
+    return jax.tree.map(lambda *a: np.concatenate(a), *outs), [str(x) for x in phases]
 
 
 def failure_kind(text: str) -> str:
@@ -356,7 +368,7 @@ def failure_summary(rows) -> str:
 def _csv(axes, rows) -> str:
     from hzdjax.library import csv_text
 
-    return csv_text(["gait", *axes, "perturbation", *METRIC_COLUMNS], rows)
+    return csv_text(["gait", *axes, "perturbation", "phase", *METRIC_COLUMNS], rows)
 
 
 def write_heatmaps(out: Path, lib, rows, specs, controller: str = "pd") -> list[Path]:
