@@ -141,11 +141,10 @@ def test_mirror_references_continuous(fivelink, five_gait, sx_state, params_stat
     np.testing.assert_allclose(u, g.u[k], atol=1e-9)
 
 
-def test_controller_jit_vmap(sx_state, params_state, start):
-    """control() under jit and vmap equals per-sample calls."""
-    rng = np.random.default_rng(0)
-    n = 3
-    S = Sensed(
+def _sampled_sensed(start, n: int, seed: int) -> Sensed:
+    """n random sensor readings around the gait's initial state (a batch, leading axis n)."""
+    rng = np.random.default_rng(seed)
+    return Sensed(
         t=jnp.asarray(rng.uniform(0.0, 0.6, n)),
         qpos=jnp.asarray(start.qpos + 0.02 * rng.standard_normal((n, len(start.qpos)))),
         qvel=jnp.asarray(start.qvel + 0.1 * rng.standard_normal((n, len(start.qvel)))),
@@ -153,6 +152,12 @@ def test_controller_jit_vmap(sx_state, params_state, start):
         foot_x=jnp.asarray(rng.uniform(-0.4, 0.4, (n, 2))),
         foot_y=jnp.zeros((n, 2)),
     )
+
+
+def test_controller_jit_vmap(sx_state, params_state, start):
+    """control() under jit and vmap equals per-sample calls."""
+    n = 3
+    S = _sampled_sensed(start, n, seed=0)
     cs = initial_control_state()
     f = jax.jit(jax.vmap(lambda s: control(sx_state.ctl, params_state, cs, s)))
     batch = f(S)
@@ -176,16 +181,8 @@ def test_auto_phase_is_the_gaits_own(fivelink, five_gait, start, monkeypatch, bo
     assert float(p["auto"].state_phase) == (1.0 if want == "state" else 0.0)
     np.testing.assert_array_equal(p["auto"].alpha, p[want].alpha)
     np.testing.assert_array_equal(p["auto"].tau_nodes, p[want].tau_nodes)
-    rng = np.random.default_rng(1)
     n = 3
-    S = Sensed(
-        t=jnp.asarray(rng.uniform(0.0, 0.6, n)),
-        qpos=jnp.asarray(start.qpos + 0.02 * rng.standard_normal((n, len(start.qpos)))),
-        qvel=jnp.asarray(start.qvel + 0.1 * rng.standard_normal((n, len(start.qvel)))),
-        foot_force=jnp.asarray(rng.uniform(0.0, 300.0, (n, 2))),
-        foot_x=jnp.asarray(rng.uniform(-0.4, 0.4, (n, 2))),
-        foot_y=jnp.zeros((n, 2)),
-    )
+    S = _sampled_sensed(start, n, seed=1)
     cs = initial_control_state()
     other = "time" if want == "state" else "state"  # the same gait on the other phase
     ctl_other = C.make_controller(fivelink, ControlConfig(phase=other))
