@@ -207,7 +207,9 @@ def test_digit_grid_3x3_matches_ipopt(digit):
     within 1e-6 relative where both converge. IPOPT started at each of our solutions
     converges there again (a check that ours is a local optimum by the reference's own
     test). One line a point as it is done, with -s (about 15 min on a 2-core CPU, half of
-    it compilation)."""
+    it compilation). IPOPT's path depends on the BLAS under MUMPS at the ill-conditioned
+    points: at 0.15 m / 1.0 m/s OpenBLAS and the reference BLAS part from its second
+    iteration (2026-12-21), and on OpenBLAS it stopped at its 1,000-iteration limit there."""
     from hzdjax.solver.ipopt import WARM_START, IpoptOptions
 
     prob = GaitProblem(digit, GaitConfig(n_intervals=10))
