@@ -337,9 +337,7 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
         t = lib.table[idx[i : i + keep]]  # chunks may stop at different lengths: metrics each
         mc = batch_metrics(o, jnp.asarray(t["step_length"]), jnp.asarray(t["speed"]), steps)
         outs.append(jax.tree.map(np.asarray, mc))
-    phases = np.where(np.asarray(params.state_phase) > 0.5, "state", "time")
-    if phase != "auto":
-        phases = np.full(n, phase)
+    phases = np.where(np.asarray(params.state_phase) > 0.5, "state", "time")  # 1 / 0 unless auto
     return jax.tree.map(lambda *a: np.concatenate(a), *outs), [str(x) for x in phases]
 
 
