@@ -84,6 +84,7 @@ def sweep_b(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep_b")
     cfg = _cfg(
         grid={"step_length": {"values": [0.4, 1.5]}, "speed": {"values": [0.7]}},
+        limits={"step_time": [0.1, 3.0]},  # the 1.5 m step takes 2.14 s
         solver={"backend": "ipopt", "max_iter": MAX_ITER_B},
     )
     rc, out = _sweep(tmp, cfg, "b")
@@ -133,6 +134,11 @@ BAD = {
     "step_width_planar": (_cfg(grid__step_width={"values": [0.1, 0.2]}), "grid.step_width"),
     "foot_gap_planar": (_cfg(limits__foot_gap=0.1), "limits.foot_gap"),
     "foot_gap_negative": (_cfg(limits__foot_gap=-0.1), "limits.foot_gap"),
+    "step_time_reversed": (_cfg(limits__step_time=[2.0, 0.1]), "limits.step_time"),
+    "step_time_one_value": (_cfg(limits__step_time=[0.1]), "limits.step_time[1]"),
+    # 0.35 m at 3.5 m/s: T = 0.1 s, on the bound; 0.45 m at 0.2 m/s: 2.25 s, above it
+    "step_time_on_bound": (_cfg(grid__speed={"values": [0.6, 3.5]}), "grid.speed"),
+    "step_time_too_long": (_cfg(grid__speed={"values": [0.2, 0.6]}), "grid.speed"),
     "yaml_syntax": ("robot: fivelink\ngrid: [\n", "yaml"),
     "not_a_mapping": ("- robot\n", "config"),
     "duplicate_axis": (DUPLICATE_AXIS, "grid.speed"),

@@ -82,7 +82,12 @@ class GaitConfig:
     cost: str = "torque"  # integral of squared torque, or "cot" (cost of transport)
     mu: float | None = None  # friction coefficient (default: the robot's)
     torque_scale: float = 1.0  # scales the torque limits
-    T_min: float = 0.15
+    # bounds (s) on the step time T, a variable tied to the targets by T speed = step_length:
+    # keep them strictly away from every target's step_length / speed (a T on its bound is
+    # an equality and an active bound on one variable: no strictly feasible point, degenerate
+    # for interior-point methods; with T_min = 0.15 s, IPOPT ran into its iteration limit at
+    # 0.15 m, 1.0 m/s). The sweep config checks its grid against them (limits.step_time)
+    T_min: float = 0.1
     T_max: float = 2.0
     outputs: tuple[str, ...] | None = None  # output joints (default: the actuated joints)
     stance: str = "left"
@@ -116,6 +121,10 @@ class GaitConfig:
         if not (isinstance(self.hessian_chunk, int) and self.hessian_chunk >= 0):
             raise ConfigError(
                 None, "hessian_chunk", f"must be an int >= 0, got {self.hessian_chunk!r}"
+            )
+        if not 0 < self.T_min < self.T_max:
+            raise ConfigError(
+                None, "T_min", f"need 0 < T_min < T_max (s), got {self.T_min}, {self.T_max}"
             )
         if not self.loop_omega > 0:
             raise ConfigError(None, "loop_omega", f"must be > 0 (1/s), got {self.loop_omega}")

@@ -117,6 +117,16 @@ class Limits(_Model):
     foot_gap: StrictFloat | None = Field(None, ge=0)
     # bound (m/s) on the swing foot's velocity components at touchdown (GaitConfig)
     touchdown_speed: StrictFloat | None = Field(None, gt=0)
+    # bounds (s) on the step time T = step_length / speed (GaitConfig.T_min, T_max): every
+    # grid point's T must lie strictly inside them (checked when loaded)
+    step_time: tuple[StrictFloat, StrictFloat] = (0.1, 2.0)
+
+    @field_validator("step_time")
+    @classmethod
+    def _step_time(cls, v):
+        if not 0 < v[0] < v[1]:
+            raise ValueError(f"expected [min, max] with 0 < min < max (s), got {list(v)}")
+        return v
 
 
 class Solver(_Model):
@@ -307,6 +317,7 @@ def _check(cfg: SweepConfig, file: Path) -> None:
     for name in POSITIVE:
         if name not in cfg.grid and getattr(cfg.targets, name) is None:
             raise ConfigError(file, f"targets.{name}", "missing: give it as a grid axis or here")
+    _check_step_times(cfg, file)
     seed = cfg.warm_start.seed
     shape = tuple(len(a.points()) for a in cfg.grid.values())
     if seed is not None:
@@ -322,6 +333,33 @@ def _check(cfg: SweepConfig, file: Path) -> None:
         resolve(cfg.robot)
     except HzdError as e:
         raise ConfigError(file, "robot", f"{cfg.robot!r}: {e.problem}") from None
+
+
+def _check_step_times(cfg: SweepConfig, file: Path) -> None:
+    """Every grid point's step time T = step_length / speed strictly inside
+    ``limits.step_time``: outside, the NLP is infeasible; on a bound, the speed equality pins
+    T there (an equality and an active bound on one variable: no strictly feasible point, a
+    degenerate NLP for interior-point solvers; IPOPT ran into its iteration limit at 0.15 m,
+    1.0 m/s with the bound at 0.15 s)."""
+    vals = {}
+    for name in POSITIVE:
+        a = cfg.grid.get(name)
+        vals[name] = a.points() if a is not None else np.array([getattr(cfg.targets, name)])
+    L, v = np.meshgrid(vals["step_length"], vals["speed"], indexing="ij")
+    T = L / v
+    lo, hi = cfg.limits.step_time
+    bad = np.argwhere((T <= lo) | (T >= hi))
+    if bad.size:
+        i, j = bad[0]
+        field = "grid.speed" if "speed" in cfg.grid else "grid.step_length"
+        if not set(POSITIVE) & set(cfg.grid):
+            field = "targets.speed"
+        raise ConfigError(
+            file, field,
+            f"step_length {L[i, j]:g} m at speed {v[i, j]:g} m/s is a {T[i, j]:.4g} s step, not "
+            f"strictly inside limits.step_time [{lo:g}, {hi:g}] s (widen limits.step_time or "
+            f"change the grid; {len(bad)} point(s) outside)",
+        )  # fmt: skip
 
 
 def check_output(out: Path, file: Path, field: str = "output") -> None:

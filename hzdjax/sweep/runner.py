@@ -151,6 +151,8 @@ def prepare(cfg: SweepConfig) -> Setup:
         objective_scale=cfg.solver.objective_scale,
         foot_gap=cfg.limits.foot_gap,
         touchdown_speed=cfg.limits.touchdown_speed,
+        T_min=cfg.limits.step_time[0],
+        T_max=cfg.limits.step_time[1],
     )
     problem = _memo(_PROBLEMS, (path, gc), lambda: GaitProblem(robot, gc))
     p = np.asarray(problem.targets(1.0, 1.0))
