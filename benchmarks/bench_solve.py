@@ -13,7 +13,7 @@ reports it), the per-iteration profile (derivative blocks vs KKT factorisation v
 evaluations, timed as separate batched kernels at a start point), and, with --ipopt-procs,
 IPOPT's time per gait on the same NLPs (one process per core; --ipopt-points of them) and
 its objective, so that the agreement can be checked where both converged; with
---ipopt-from-ours each process also starts IPOPT at our solution of its point (a warm start)
+--ipopt-from-ours each process also starts IPOPT at our solution of its point (primal and dual)
 and reports where that converges: on a non-convex NLP the two solvers' paths from the same
 guess can end in different local optima, and this says whether IPOPT finds ours optimal. The IPOPT
 callbacks are compiled once, by a CPU process started before the IPM stage, into the
@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import datetime
 import json
 import multiprocessing as mp
@@ -162,16 +161,14 @@ def _ipopt_warm(job):
 
 def _ipopt_worker(item):
     """One pool item: IPOPT on grid point ``point`` from the generic guess (``z_ours`` None)
-    or warm-started at our solution ``z_ours`` (is our point optimal for the reference?)."""
-    point, job, z_ours, started = item
+    or warm-started at our solution ``ours`` (z, y: is our point optimal for the reference?)."""
+    point, job, ours, started = item
     s, z0, p = _ipopt_solver(job)
     t0 = time.perf_counter()
     s.warmup(z0, p)
     t_c = time.perf_counter() - t0
-    if z_ours is not None:
-        from hzdjax.solver.ipopt import WARM_START
-
-        w = s.solve(z_ours, p, dataclasses.replace(s.options, extra=WARM_START))
+    if ours is not None:
+        w = s.solve(ours[0], p, y0=ours[1])
         return point, {"from_ours": {"status": w.status.word, "iterations": w.iterations,
                                      "objective": w.objective, "max_violation": w.max_violation,
                                      "solve_time_s": w.solve_time}}  # fmt: skip
@@ -364,7 +361,7 @@ def main(argv=None) -> int:
         with _cpu_env(), mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
             items = [(int(i), j, None, str(started)) for i, j in zip(idx, jobs, strict=True)]
             if args.ipopt_from_ours:  # first: short, so every point gets its check
-                items = [(int(i), j, sols[i].z, str(started))
+                items = [(int(i), j, (sols[i].z, sols[i].y), str(started))
                          for i, j in zip(idx, jobs, strict=True)] + items  # fmt: skip
             it = pool.imap_unordered(_ipopt_worker, items)
             for _ in items:

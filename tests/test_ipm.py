@@ -40,11 +40,15 @@ def ipm_solutions(prob, batch):
 
 
 @pytest.fixture(scope="module")
-def ipopt_solutions(prob, batch):
+def ipopt_ref(prob, batch):
     from hzdjax.solver.ipopt import IpoptSolver
 
-    s = IpoptSolver(prob.nlp, batch[1][0])
-    return [s.solve(z, p) for z, p in zip(batch[0][:-1], batch[1][:-1], strict=True)]
+    return IpoptSolver(prob.nlp, batch[1][0])
+
+
+@pytest.fixture(scope="module")
+def ipopt_solutions(batch, ipopt_ref):
+    return [ipopt_ref.solve(z, p) for z, p in zip(batch[0][:-1], batch[1][:-1], strict=True)]
 
 
 def test_same_optimum_as_ipopt(ipm_solutions, ipopt_solutions):
@@ -55,6 +59,18 @@ def test_same_optimum_as_ipopt(ipm_solutions, ipopt_solutions):
         assert ours.max_violation <= FEAS_TOL
         assert abs(ours.objective - ref.objective) <= OBJ_RTOL * abs(ref.objective)
         assert ours.iterations < 200
+
+
+def test_ipopt_converges_at_our_primal_dual_point(batch, ipm_solutions, ipopt_ref):
+    """IPOPT started at our solution with our multipliers (its warm start, y0) converges
+    there at once: ours is optimal by the reference's own test, its multipliers IPOPT's."""
+    _, sols = ipm_solutions
+    for ours, p in zip(sols[:-1], batch[1][:-1], strict=True):
+        w = ipopt_ref.solve(ours.z, p, y0=ours.y)
+        assert w.status == Status.CONVERGED, w.message
+        assert w.iterations <= 3, w.iterations
+        assert abs(w.objective - ours.objective) <= 1e-8 * abs(ours.objective)
+        assert np.abs(w.y - ours.y).max() <= 1e-4 * np.abs(ours.y).max()
 
 
 def test_nan_guess_is_isolated(ipm_solutions):
@@ -204,22 +220,19 @@ def test_digit_grid_3x3_matches_ipopt(digit):
     of the GPU benchmark's 11 x 11 grid), default NLP (objective scaled by the cost's
     OBJECTIVE_SCALE in both solvers), from the generic guess, ours in one batch, IPOPT from
     the same guesses: status agrees on >= 98 % of the points, violation <= 1e-6, objective
-    within 1e-6 relative where both converge. IPOPT started at each of our solutions
-    converges there again (a check that ours is a local optimum by the reference's own
-    test). One line a point as it is done, with -s (about 15 min on a 2-core CPU, half of
+    within 1e-6 relative where both converge. IPOPT started at each of our solutions, primal
+    and dual, converges there again (a check that ours is a local optimum by the reference's
+    own test). One line a point as it is done, with -s (about 15 min on a 2-core CPU, half of
     it compilation). IPOPT's path depends on the BLAS under MUMPS at the ill-conditioned
     points: at 0.15 m / 1.0 m/s OpenBLAS and the reference BLAS part from its second
     iteration (2026-12-21), and on OpenBLAS it stopped at its 1,000-iteration limit there."""
-    from hzdjax.solver.ipopt import WARM_START, IpoptOptions
-
     prob = GaitProblem(digit, GaitConfig(n_intervals=10))
     pts, P, Z0, ours, ref_solver = _grid(
         prob, np.linspace(0.15, 0.45, 3), np.linspace(0.3, 1.0, 3), 500
     )
-    warm = IpoptOptions(extra=WARM_START)
     rows = []
     for (a, b), o, z0, p in zip(pts, ours, Z0, P, strict=True):
-        r, w = ref_solver.solve(z0, p), ref_solver.solve(o.z, p, warm)
+        r, w = ref_solver.solve(z0, p), ref_solver.solve(o.z, p, y0=o.y)
         print(f"{a:.3f} m {b:.3f} m/s: ours {o.status.word} {o.iterations} it "
               f"J {o.objective:.10g} viol {o.max_violation:.1e} | IPOPT {r.status.word} "
               f"{r.iterations} it J {r.objective:.10g} viol {r.max_violation:.1e} "

@@ -27,6 +27,15 @@ _STATUS = {0: Status.CONVERGED, 1: Status.ACCEPTABLE, 2: Status.INFEASIBLE,
 # IPOPT started at a known solution (a warm start): barrier and bound push small, so that it
 # polishes the point it is given rather than walking off it (pass as IpoptOptions.extra)
 WARM_START = (("mu_init", 1e-9), ("bound_push", 1e-10), ("bound_frac", 1e-10))
+# and with the solution's multipliers (IpoptSolver.solve's y0): IPOPT's warm start of the
+# primal-dual point, its pushes off the bounds small too. From the primal point alone IPOPT
+# starts the bound multipliers at 1: at the 3 x 3 Digit test's 0.15 m / 1.0 m/s optimum its
+# dual infeasibility began at 21 and stalled at 3e-8 (acceptable after 18 iterations, the
+# Hessian regularised at each); with the multipliers it converged in 2 (2026-12-21)
+_PD_WARM_START = (("warm_start_init_point", "yes"), ("warm_start_bound_push", 1e-12),
+                  ("warm_start_bound_frac", 1e-12), ("warm_start_slack_bound_push", 1e-12),
+                  ("warm_start_slack_bound_frac", 1e-12),
+                  ("warm_start_mult_bound_push", 1e-12))  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,12 +112,25 @@ class IpoptSolver:
             f(z, p)
         self.flat.hessian(z, y, 1.0, p)
 
-    def solve(self, z0, p, options: IpoptOptions | None = None) -> Solution:
+    def solve(self, z0, p, options: IpoptOptions | None = None, y0=None) -> Solution:
+        """IPOPT from z0. With ``y0`` (the constraint multipliers of a known solution z0,
+        e.g. another solver's): a primal-dual warm start with WARM_START's small barrier
+        (added to the options), the bound multipliers from the Lagrangian's gradient at
+        z0, each at least mu_init over its distance to the bound: does the reference find
+        that point optimal, and where does it polish it to?"""
         cyipopt = require_cyipopt()
         o = options or self.options
         p = jnp.asarray(p)
         zl, zu, cl, cu = self.nlp.bounds()
         cb = _Callbacks(self.nlp, self.flat, self.sparsity, p)
+        warm = {}
+        if y0 is not None:
+            o = dataclasses.replace(o, extra=(*WARM_START, *_PD_WARM_START, *o.extra))
+            mu = dict(o.extra)["mu_init"]
+            warm = dict(
+                lagrange=np.asarray(y0, float),
+                **self._bound_multipliers(np.asarray(z0, float), y0, p, mu),
+            )
         prob = cyipopt.Problem(
             n=self.nlp.n, m=self.nlp.m, problem_obj=cb,
             lb=np.clip(zl, -IPOPT_INF, IPOPT_INF), ub=np.clip(zu, -IPOPT_INF, IPOPT_INF),
@@ -123,7 +145,7 @@ class IpoptSolver:
                      *o.extra):  # fmt: skip
             prob.add_option(k, v)
         t0 = time.perf_counter()
-        z, info = prob.solve(np.asarray(z0, dtype=float))
+        z, info = prob.solve(np.asarray(z0, dtype=float), **warm)
         dt = time.perf_counter() - t0
         status = _STATUS.get(int(info["status"]), Status.FAILED)
         if not np.all(np.isfinite(z)):
@@ -133,3 +155,19 @@ class IpoptSolver:
         msg = msg.decode() if isinstance(msg, bytes) else str(msg)
         return Solution(z, np.asarray(info["mult_g"]), status, msg, cb.iters,
                         float(info["obj_val"]), viol, dt)  # fmt: skip
+
+    def _bound_multipliers(self, z, y, p, mu) -> dict:
+        """IPOPT's zl, zu at (z, y): grad f + J' y = zl - zu split by sign, at least mu over
+        the distance to each finite bound (zero where the bound is infinite)."""
+        sp, zj = self.sparsity, jnp.asarray(z)
+        vals = self.flat.jacobian(zj, p) * np.asarray(y, float)[sp.jac_rows]
+        r = np.asarray(self.flat.gradient(zj, p)) + np.bincount(
+            sp.jac_cols, vals, minlength=self.nlp.n
+        )
+        zl, zu = (np.asarray(b, float) for b in self.nlp.bounds()[:2])
+        out = {}
+        for key, bnd, part, dist in (("zl", zl, r, z - zl), ("zu", zu, -r, zu - z)):
+            fin = np.isfinite(bnd) & (np.abs(bnd) < IPOPT_INF)
+            floor = mu / np.maximum(np.where(fin, dist, 1.0), 1e-20)
+            out[key] = np.where(fin, np.maximum(np.maximum(part, 0.0), floor), 0.0)
+        return out
