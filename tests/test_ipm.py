@@ -225,7 +225,9 @@ def test_digit_grid_3x3_matches_ipopt(digit):
     own test). One line a point as it is done, with -s (about 15 min on a 2-core CPU, half of
     it compilation). IPOPT's path depends on the BLAS under MUMPS at the ill-conditioned
     points: at 0.15 m / 1.0 m/s OpenBLAS and the reference BLAS part from its second
-    iteration (2026-12-21), and on OpenBLAS it stopped at its 1,000-iteration limit there."""
+    iteration (2026-12-21), and on OpenBLAS it stopped at its 1,000-iteration limit there;
+    with the step time off its bound (T_min 0.1 s) it still does (benchmarks/README.md: "The
+    slow 3 x 3 test's hard point")."""
     prob = GaitProblem(digit, GaitConfig(n_intervals=10))
     pts, P, Z0, ours, ref_solver = _grid(
         prob, np.linspace(0.15, 0.45, 3), np.linspace(0.3, 1.0, 3), 500
