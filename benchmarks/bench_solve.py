@@ -160,7 +160,7 @@ def _ipopt_warm(job):
 
 
 def _ipopt_worker(item):
-    """One pool item: IPOPT on grid point ``point`` from the generic guess (``z_ours`` None)
+    """One pool item: IPOPT on grid point ``point`` from the generic guess (``ours`` None)
     or warm-started at our solution ``ours`` (z, y: is our point optimal for the reference?)."""
     point, job, ours, started = item
     s, z0, p = _ipopt_solver(job)

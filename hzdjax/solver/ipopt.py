@@ -129,7 +129,7 @@ class IpoptSolver:
             mu = dict(o.extra)["mu_init"]
             warm = dict(
                 lagrange=np.asarray(y0, float),
-                **self._bound_multipliers(np.asarray(z0, float), y0, p, mu),
+                **self._bound_multipliers(np.asarray(z0, float), y0, p, mu, zl, zu),
             )
         prob = cyipopt.Problem(
             n=self.nlp.n, m=self.nlp.m, problem_obj=cb,
@@ -156,7 +156,7 @@ class IpoptSolver:
         return Solution(z, np.asarray(info["mult_g"]), status, msg, cb.iters,
                         float(info["obj_val"]), viol, dt)  # fmt: skip
 
-    def _bound_multipliers(self, z, y, p, mu) -> dict:
+    def _bound_multipliers(self, z, y, p, mu, zl, zu) -> dict:
         """IPOPT's zl, zu at (z, y): grad f + J' y = zl - zu split by sign, at least mu over
         the distance to each finite bound (zero where the bound is infinite)."""
         sp, zj = self.sparsity, jnp.asarray(z)
@@ -164,8 +164,8 @@ class IpoptSolver:
         r = np.asarray(self.flat.gradient(zj, p)) + np.bincount(
             sp.jac_cols, vals, minlength=self.nlp.n
         )
-        zl, zu = (np.asarray(b, float) for b in self.nlp.bounds()[:2])
         out = {}
+        zl, zu = np.asarray(zl, float), np.asarray(zu, float)
         for key, bnd, part, dist in (("zl", zl, r, z - zl), ("zu", zu, -r, zu - z)):
             fin = np.isfinite(bnd) & (np.abs(bnd) < IPOPT_INF)
             floor = mu / np.maximum(np.where(fin, dist, 1.0), 1e-20)

@@ -30,7 +30,7 @@ from pydantic import (
     model_validator,
 )
 
-from hzdjax.collocation.gait import TARGETS
+from hzdjax.collocation.gait import TARGETS, GaitConfig
 from hzdjax.errors import ConfigError, HzdError
 
 POSITIVE = ("step_length", "speed")  # > 0 (T = step_length / speed); the others >= 0
@@ -119,7 +119,7 @@ class Limits(_Model):
     touchdown_speed: StrictFloat | None = Field(None, gt=0)
     # bounds (s) on the step time T = step_length / speed (GaitConfig.T_min, T_max): every
     # grid point's T must lie strictly inside them (checked when loaded)
-    step_time: tuple[StrictFloat, StrictFloat] = (0.1, 2.0)
+    step_time: tuple[StrictFloat, StrictFloat] = (GaitConfig.T_min, GaitConfig.T_max)
 
     @field_validator("step_time")
     @classmethod
@@ -351,9 +351,8 @@ def _check_step_times(cfg: SweepConfig, file: Path) -> None:
     bad = np.argwhere((T <= lo) | (T >= hi))
     if bad.size:
         i, j = bad[0]
-        field = "grid.speed" if "speed" in cfg.grid else "grid.step_length"
-        if not set(POSITIVE) & set(cfg.grid):
-            field = "targets.speed"
+        field = next((f"grid.{n}" for n in ("speed", "step_length") if n in cfg.grid),
+                     "targets.speed")  # fmt: skip
         raise ConfigError(
             file, field,
             f"step_length {L[i, j]:g} m at speed {v[i, j]:g} m/s is a {T[i, j]:.4g} s step, not "
