@@ -46,9 +46,9 @@ def _write(path: Path, cfg) -> Path:
     return path
 
 
-def _cfg(**changes) -> dict:
-    """BASE with dotted-path changes (value None deletes the key)."""
-    cfg = copy.deepcopy(BASE)
+def _cfg(_base=BASE, **changes) -> dict:
+    """``_base`` (BASE) with dotted-path changes (value None deletes the key)."""
+    cfg = copy.deepcopy(_base)
     for key, val in changes.items():
         *parents, last = key.split("__")
         d = cfg
@@ -182,6 +182,34 @@ def test_unwritable_output(tmp_path, capsys):
 def test_bad_command_line_value(tmp_path, capsys):
     _, line = _run_bad(tmp_path, capsys, BASE, "--chunk", "0")
     assert "command line: --chunk: " in line
+
+
+DIGIT_W = {"robot": "digit", "grid": {"step_length": {"values": [0.3]}, "speed": {"values": [0.6]}}}
+WIDTH_CASES = {  # config changes, the field named (None: accepted); the least gap is 0.1 m
+    "axis_on_gap": ({"grid__step_width": {"linspace": [0.1, 0.2, 3]}}, "grid.step_width.linspace"),
+    "axis_above": ({"grid__step_width": {"values": [0.11, 0.2]}}, None),
+    "target_below": ({"targets__step_width": 0.05}, "targets.step_width"),
+    "nominal_below_gap": ({}, "limits.foot_gap"),  # with a least gap of 0.25 m, below
+}
+
+
+@pytest.mark.parametrize("case", list(WIDTH_CASES))
+def test_step_width_above_foot_gap(case, tmp_path):
+    """The sweep refuses (before any file is written: it runs in prepare) step widths on or
+    below the feet's least gap, naming the field; on Digit without loading the robot."""
+    from hzdjax.sweep.config import check_step_widths, load_config
+
+    changes, field = WIDTH_CASES[case]
+    path = _write(tmp_path / "w.yaml", _cfg(DIGIT_W, **changes))
+    gap = 0.25 if case == "nominal_below_gap" else 0.1
+    loaded = load_config(path)
+    if field is None:
+        check_step_widths(loaded, gap, nominal=0.2)
+        return
+    with pytest.raises(HzdError) as e:
+        check_step_widths(loaded, gap, nominal=0.2)
+    assert str(e.value).startswith(f"{path}: {field}: "), str(e.value)
+    assert f"limits.foot_gap = {gap:g} m" in str(e.value)
 
 
 # ---- the library file ---------------------------------------------------------------------

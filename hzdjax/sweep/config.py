@@ -361,6 +361,32 @@ def _check_step_times(cfg: SweepConfig, file: Path) -> None:
         )  # fmt: skip
 
 
+def check_step_widths(cfg: SweepConfig, foot_gap: float, nominal: float) -> None:
+    """Every step width of ``cfg`` (its grid axis, its fixed target, or else the robot's
+    ``nominal`` width) strictly above the feet's least gap ``foot_gap`` (limits.foot_gap or
+    the robot's default; 3D robots). The final node's gap row is width - foot_gap >= 0:
+    below, the NLP is infeasible; on it, the touchdown equality pins the row on its bound
+    (the degenerate case ``_check_step_times`` guards the step time against). Called once
+    the robot's defaults are known (the sweep's prepare)."""
+    file = cfg.file
+    axis = cfg.grid.get("step_width")
+    if axis is not None:
+        widths, field = axis.points(), f"grid.step_width.{axis.key}"
+    elif cfg.targets.step_width is not None:
+        widths, field = np.array([cfg.targets.step_width]), "targets.step_width"
+    else:
+        widths, field = np.array([nominal]), "limits.foot_gap"
+    bad = widths[widths <= foot_gap]
+    if bad.size:
+        what = "the robot's nominal step width" if field == "limits.foot_gap" else "step width"
+        raise ConfigError(
+            file, field,
+            f"{what} {bad[0]:g} m is not above the feet's least gap limits.foot_gap = "
+            f"{foot_gap:g} m (on it or below it no step is strictly feasible: lower "
+            f"limits.foot_gap or widen the steps; {bad.size} value(s))",
+        )  # fmt: skip
+
+
 def check_output(out: Path, file: Path, field: str = "output") -> None:
     """The output folder is a folder we can create or write into (nothing is created)."""
     if out.exists() and not out.is_dir():

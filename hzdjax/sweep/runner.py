@@ -37,6 +37,7 @@ from hzdjax.sweep.config import (
     Grid,
     SweepConfig,
     check_output,
+    check_step_widths,
     config_diff,
     load_config,
     make_grid,
@@ -159,6 +160,8 @@ def prepare(cfg: SweepConfig) -> Setup:
     defaults = {"step_width": problem.nominal_step_width, "clearance": p[3], "friction": gc.mu,
                 "objective_scale": gc.objective_scale,
                 "foot_gap": None if problem.planar else problem.foot_gap}  # fmt: skip
+    if not problem.planar:
+        check_step_widths(cfg, problem.foot_gap, problem.nominal_step_width)
     res = resolve_config(cfg, defaults)
     grid = make_grid(res)
     return Setup(res, robot, problem, grid, make_plan(res, grid))
