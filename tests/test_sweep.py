@@ -122,6 +122,8 @@ BAD = {
         _cfg(grid__step_length={"linspace": [-0.1, 0.3, 2]}),
         "grid.step_length.linspace",
     ),
+    "clearance_zero": (_cfg(grid__clearance={"values": [0.0, 0.03]}), "grid.clearance.values"),
+    "clearance_target_zero": (_cfg(targets__clearance=0.0), "targets.clearance"),
     "speed_missing": (_cfg(grid={"step_length": {"values": [0.4]}}), "targets.speed"),
     "intervals_below_2": (_cfg(collocation__intervals=1), "collocation.intervals"),
     "unknown_scheme": (_cfg(collocation__scheme="euler"), "collocation.scheme"),
@@ -484,3 +486,15 @@ def test_query_falls_back_to_converged_neighbours(sweep_b):
     q = lib.query(step_length=0.6, speed=0.7)
     assert q.method == "inverse_distance" and q.weights == {0: 1.0}
     np.testing.assert_array_equal(q.alpha, lib.alpha[0])
+
+
+def test_summary_prints_peak_device_memory(capsys):
+    """The summary's peak device memory line: the peak over a device's gaits at once, where
+    the backend reports one (GPU); no line where it does not (the CPU)."""
+    from hzdjax.sweep.runner import SweepResult, print_summary
+
+    r = SweepResult(Path("out"), (), {"converged": 121}, 121, 121, 60.0, 70.0, 6_050_000_000, 121)
+    print_summary(None, r)
+    assert "peak device memory 6.05 GB (50.0 MB a gait, 121 a device)" in capsys.readouterr().out
+    print_summary(None, SweepResult(Path("out"), (), {"converged": 2}, 2, 2, 1.0, 2.0))
+    assert "peak device memory" not in capsys.readouterr().out

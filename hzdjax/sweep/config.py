@@ -33,7 +33,11 @@ from pydantic import (
 from hzdjax.collocation.gait import TARGETS, GaitConfig
 from hzdjax.errors import ConfigError, HzdError
 
-POSITIVE = ("step_length", "speed")  # > 0 (T = step_length / speed); the others >= 0
+POSITIVE = ("step_length", "speed")  # required, > 0 (T = step_length / speed)
+# > 0 too: at clearance 0 the mid-step height row is the swing foot's ground row again (two
+# identical rows: when active, a rank-deficient Jacobian); the other targets >= 0
+STRICT = {**dict.fromkeys(POSITIVE, ""), "clearance": " (at 0 the mid-step clearance row "
+          "repeats the swing foot's height row >= 0: a degenerate NLP)"}  # fmt: skip
 CLI_FLAGS = {"output": "--out", "solver.backend": "--backend", "chunk": "--chunk",
              "devices": "--devices"}  # fmt: skip
 
@@ -100,7 +104,7 @@ class Targets(_Model):
     step_length: StrictFloat | None = Field(None, gt=0)
     speed: StrictFloat | None = Field(None, gt=0)
     step_width: StrictFloat | None = Field(None, ge=0)
-    clearance: StrictFloat | None = Field(None, ge=0)
+    clearance: StrictFloat | None = Field(None, gt=0)  # see STRICT
 
 
 class Collocation(_Model):
@@ -306,11 +310,12 @@ def _check(cfg: SweepConfig, file: Path) -> None:
         if name not in TARGETS:
             raise ConfigError(file, f"grid.{name}", f"unknown target (known: {', '.join(TARGETS)})")
         pts = axis.points()
-        bad = pts[pts <= 0] if name in POSITIVE else pts[pts < 0]
+        bad = pts[pts <= 0] if name in STRICT else pts[pts < 0]
         if bad.size:
-            sign = "> 0" if name in POSITIVE else ">= 0"
+            sign = "> 0" if name in STRICT else ">= 0"
+            why = STRICT.get(name, "")
             raise ConfigError(
-                file, f"grid.{name}.{axis.key}", f"{name} must be {sign}, got {bad[0]:g}"
+                file, f"grid.{name}.{axis.key}", f"{name} must be {sign}, got {bad[0]:g}{why}"
             )
         if getattr(cfg.targets, name) is not None:
             raise ConfigError(file, f"targets.{name}", "is also a grid axis (give it once)")

@@ -119,6 +119,8 @@ class SweepResult:
     n_solved: int  # solved in this run (the rest loaded from checkpoints)
     solve_time: float  # s (wall) spent solving chunks in this run, guesses and compiling included
     wall_time: float  # s, the whole run
+    peak_memory: int | None = None  # bytes: the device's peak in use (backends that report it)
+    chunk: int = 0  # gaits a device holds at once (a chunk, split over the devices)
 
     @property
     def library(self) -> Path:
@@ -506,6 +508,8 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
         n_solved,
         solve_wall,
         time.perf_counter() - t0,
+        _peak_memory() if n_solved and s.cfg.solver.backend == "jax" else None,
+        -(-s.plan.batch // max(n_dev, 1)),  # gaits a device holds at once
     )
     if progress:
         print_summary(s, result)
@@ -516,6 +520,16 @@ def _jax_process() -> tuple[int, int]:
     import jax
 
     return jax.process_index(), jax.process_count()
+
+
+def _peak_memory() -> int | None:
+    """The largest peak in use over the local devices (bytes), where the backend keeps
+    allocator statistics (GPU; not the CPU)."""
+    import jax
+
+    peaks = [(d.memory_stats() or {}).get("peak_bytes_in_use") for d in jax.local_devices()]
+    peaks = [int(x) for x in peaks if x is not None]
+    return max(peaks) if peaks else None
 
 
 def _mine(s: Setup, rank: int, n_proc: int) -> np.ndarray:
@@ -557,6 +571,13 @@ def print_summary(s: Setup, r: SweepResult) -> None:
         f"\nsolved {r.n_solved} gaits in this run ({r.n_gaits - r.n_solved} from checkpoints) "
         f"in {r.solve_time:.1f} s: {rate} gaits/s; total time {r.wall_time:.1f} s"
     )
+    if r.peak_memory is not None:
+        per = (
+            f" ({r.peak_memory / r.chunk / 1e6:.1f} MB a gait, {r.chunk} a device)"
+            if r.chunk
+            else ""
+        )
+        print(f"peak device memory {r.peak_memory / 1e9:.2f} GB{per}")
     print("written:")
     for f in r.files:
         print(f"  {f}")
