@@ -108,8 +108,11 @@ def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int, running=None
     per_gait = float(np.mean([r["solve_time_s"] for r in got.values()])) if got else np.nan
     times = [r["solve_time_s"] for r in got.values()] + list((running or {}).values())
     bound = float(np.mean(times)) if times else np.nan
+    from hzdjax.solver.ipopt import IpoptOptions
+
     return {
         "procs": args.ipopt_procs, "points": sorted(got), "points_asked": n_jobs,
+        "perturb_always_cd": IpoptOptions().perturb_always_cd,  # the pool's (default) setting
         "results": {str(i): got[i] for i in sorted(got)},
         "pool_wall_s": wall, "mean_solve_s_per_gait": per_gait,
         "pool_gaits_per_s_estimate": args.ipopt_procs / per_gait,

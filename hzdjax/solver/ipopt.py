@@ -48,6 +48,14 @@ class IpoptOptions:
     linear_solver: str = "mumps"
     hessian: str = "exact"  # or "limited-memory"
     obj_scale: float | None = None  # obj_scaling_factor (None: nlp.objective_scale)
+    # IPOPT's perturb_always_cd: the equality rows regularised (delta_c) at every iteration,
+    # as ours always does (IpmOptions.delta_c), not only once IPOPT finds the KKT matrix
+    # singular. The gait NLPs' equality Jacobians are nearly rank-deficient at some optima
+    # (the slow 3 x 3 Digit test's 0.15 m at 1.0 m/s: smallest singular values 3.3e-6 against
+    # 502): there IPOPT's default hit its 1,000-iteration limit (1,117 s), with it IPOPT
+    # converged in 39 iterations (109 s), on the other 8 points in 20-26 (20-36 s; at 0.15 m
+    # and 0.3 / 0.65 m/s 25 / 21 instead of 83 / 134) (2026-12-21; benchmarks/README.md)
+    perturb_always_cd: bool = True
     extra: tuple = ()  # (name, value) pairs passed through
 
 
@@ -140,6 +148,7 @@ class IpoptSolver:
                      ("max_iter", o.max_iter), ("acceptable_tol", o.acceptable_tol),
                      ("print_level", o.print_level), ("linear_solver", o.linear_solver),
                      ("hessian_approximation", o.hessian), ("sb", "yes"),
+                     ("perturb_always_cd", "yes" if o.perturb_always_cd else "no"),
                      ("obj_scaling_factor", float(self.nlp.objective_scale
                                                   if o.obj_scale is None else o.obj_scale)),
                      *o.extra):  # fmt: skip
