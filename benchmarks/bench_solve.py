@@ -96,15 +96,17 @@ def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int, running=None
     finished at the deadline) gives the censored bound: the mean time a gait is at least the
     mean over the finished times and the unfinished ones' times so far, so the pool's rate is
     at most procs / that mean and our speedup over it at least ours / that rate."""
+    ours = sols is not None  # None: --ipopt-only
     warm = {str(i): abs(sols[i].objective - r["from_ours"]["objective"])
             / max(abs(sols[i].objective), 1e-12)
             for i, r in got.items()
-            if "from_ours" in r and r["from_ours"]["status"] == "converged"}  # fmt: skip
+            if ours and "from_ours" in r and r["from_ours"]["status"] == "converged"}  # fmt: skip
     n_ours = sum("from_ours" in r for r in got.values())
     got = {i: r for i, r in got.items() if "status" in r}  # from the guess
     rel = {str(i): abs(sols[i].objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
            for i, r in got.items()
-           if r["status"] == "converged" and sols[i].status.word == "converged"}  # fmt: skip
+           if ours and r["status"] == "converged"
+           and sols[i].status.word == "converged"}  # fmt: skip
     per_gait = float(np.mean([r["solve_time_s"] for r in got.values()])) if got else np.nan
     times = [r["solve_time_s"] for r in got.values()] + list((running or {}).values())
     bound = float(np.mean(times)) if times else np.nan
@@ -120,7 +122,7 @@ def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int, running=None
         "mean_solve_s_lower_bound": bound,
         "pool_gaits_per_s_upper_bound": args.ipopt_procs / bound,
         "status_agree": float(np.mean([r["status"] == sols[i].status.word
-                                       for i, r in got.items()])) if got else None,
+                                       for i, r in got.items()])) if got and ours else None,
         "objective_rel_diff": rel,
         "objective_rel_diff_max": max(rel.values()) if rel else None,
         "from_ours_run": n_ours, "from_ours_converged": len(warm),
@@ -179,7 +181,56 @@ def _ipopt_worker(item):
     sol = s.solve(z0, p)
     return point, {"status": sol.status.word, "iterations": sol.iterations,
                    "objective": sol.objective, "max_violation": sol.max_violation,
-                   "solve_time_s": sol.solve_time, "compile_s": t_c}  # fmt: skip
+                   "solve_time_s": sol.solve_time, "compile_s": t_c,
+                   "_z": np.asarray(sol.z)}  # fmt: skip
+
+
+REF_KEYS = ("robot", "intervals", "tol", "constr_viol_tol", "max_iter")
+
+
+def load_reference(path, settings: dict, targets) -> dict:
+    """A reference written by ``--ipopt-only``, checked against this run's settings and grid
+    before anything is solved (SystemExit with the file and the field otherwise)."""
+    try:
+        ref = json.loads(Path(path).read_text())
+        got = ref["settings"], ref["targets"], ref["ipopt"]["results"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        msg = f"bench_solve: --ipopt-ref {path}: not a reference of --ipopt-only ({e})"
+        raise SystemExit(msg) from None
+    for k in REF_KEYS:
+        if got[0].get(k) != settings[k]:
+            raise SystemExit(f"bench_solve: --ipopt-ref {path}: {k} is {got[0].get(k)!r} "
+                             f"there, {settings[k]!r} here")  # fmt: skip
+    if np.shape(got[1]) != np.shape(targets) or not np.allclose(got[1], targets):
+        raise SystemExit(f"bench_solve: --ipopt-ref {path}: another grid (targets differ)")
+    return ref
+
+
+def reference_agreement(ref: dict, path, sols) -> dict:
+    """Our solutions against a reference written by ``--ipopt-only`` (IPOPT from the same
+    generic guesses on the same grid and tolerances, solved earlier, e.g. on a CPU): status
+    agreement, and the objectives' relative differences where both converged."""
+    got = ref["ipopt"]["results"]
+    rel = {i: abs(sols[int(i)].objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
+           for i, r in got.items()
+           if r["status"] == "converged" and sols[int(i)].status.word == "converged"}  # fmt: skip
+    ref_conv = [i for i, r in got.items() if r["status"] == "converged"]
+    ours_on_those = sum(sols[int(i)].status.word == "converged" for i in ref_conv)
+    far = {i: d for i, d in rel.items() if d > 1e-6}
+    return {
+        "file": str(path), "points": len(got),
+        "status_agree": float(np.mean([r["status"] == sols[int(i)].status.word
+                                       for i, r in got.items()])),
+        "reference_converged": len(ref_conv),
+        "ours_converged_where_reference_did": ours_on_those,
+        "objective_within_1e-6": sum(d <= 1e-6 for d in rel.values()),
+        "objective_compared": len(rel),
+        "objective_rel_diff_max": max(rel.values()) if rel else None,
+        "objective_rel_diff_median": float(np.median(list(rel.values()))) if rel else None,
+        "beyond_1e-6": {i: {"ours": sols[int(i)].objective, "ipopt": got[i]["objective"],
+                            "rel": d} for i, d in sorted(far.items(), key=lambda t: int(t[0]))},
+        "reference_cpu": ref.get("cpu"), "reference_date": ref.get("date"),
+    }  # fmt: skip
 
 
 def main(argv=None) -> int:
@@ -223,8 +274,16 @@ def main(argv=None) -> int:
     ap.add_argument("--one-program", action="store_true",
                     help="the solver as one program (the whole loop on the device) instead "
                     "of the split driver's three programs compiled side by side")  # fmt: skip
+    ap.add_argument("--ipopt-only", action="store_true",
+                    help="the IPOPT pool alone, on --ipopt-points of the grid: a reference for "
+                    "--ipopt-ref (its solutions in an .npz beside the JSON)")  # fmt: skip
+    ap.add_argument("--ipopt-ref", default=None, metavar="JSON",
+                    help="compare our solutions with a reference written by --ipopt-only "
+                    "(same robot, grid, intervals and tolerances)")  # fmt: skip
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    if args.ipopt_only and not args.ipopt_procs:
+        ap.error("--ipopt-only needs --ipopt-procs")
     hzdjax.enable_compilation_cache()
     robot = hzdjax.load_robot(args.robot)
     prob = GaitProblem(robot, GaitConfig(n_intervals=args.intervals,
@@ -234,6 +293,30 @@ def main(argv=None) -> int:
     chunk = args.chunk or B
     opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
                           constr_viol_tol=args.constr_viol_tol)  # fmt: skip
+    settings = {"robot": robot.name, "intervals": args.intervals, "tol": args.tol,
+                "constr_viol_tol": args.constr_viol_tol, "max_iter": args.max_iter}  # fmt: skip
+    out = Path(args.out or REPO / f"benchmarks/results/solve-{robot.name}-"
+               f"{'ipopt' if args.ipopt_only else jax.devices()[0].platform}.json")  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    targets = [list(map(float, p[:2])) for p in P]
+    ref = load_reference(args.ipopt_ref, settings, targets) if args.ipopt_ref else None
+    if args.ipopt_only:
+        t0 = time.perf_counter()
+        Z0 = generic_guess_batch(prob, P)
+        print(f"{B} points, generic guesses in {time.perf_counter() - t0:.1f} s", flush=True)
+        res = {"robot": robot.name, "points": B, "nlp": prob.size_report(), "settings": settings,
+               "targets": targets, "cpu": _cpu_name(),
+               **_run_info()}  # fmt: skip
+        zs = _pool(args, Z0, P, None, res, out)
+        np.savez_compressed(out.with_suffix(".npz"), points=np.array(sorted(zs)),
+                            z=np.stack([zs[i] for i in sorted(zs)]))  # fmt: skip
+        r = res["ipopt"]
+        conv = sum(v["status"] == "converged" for v in r["results"].values())
+        it = [v["iterations"] for v in r["results"].values()]
+        print(f"IPOPT: {conv} / {len(it)} converged, iterations min {min(it)} median "
+              f"{int(np.median(it))} max {max(it)}, {r['mean_solve_s_per_gait']:.1f} s a gait, "
+              f"wrote {out} and {out.with_suffix('.npz')}")  # fmt: skip
+        return 0
     solver = ipm.IpmSolver(prob.nlp, P[0], opts, split=False if args.one_program else None)
     # the solver's programs for the chunk, lowered then compiled ahead of time (split: the
     # start, the node derivatives and the rest of an iteration, compiled side by side;
@@ -248,14 +331,10 @@ def main(argv=None) -> int:
     t_guess = time.perf_counter() - t0
     print(f"{B} points, generic guesses in {t_guess:.1f} s (beside the compilation)", flush=True)
 
-    def job(i):  # an IPOPT process's work: point i of the grid
-        return (args.robot, args.intervals, Z0[i], P[i], args.max_iter, args.tol,
-                args.constr_viol_tol)  # fmt: skip
-
     warm = None
     if args.ipopt_procs:  # the IPOPT callbacks compile on a CPU core while the IPM runs
         with _cpu_env():
-            warm = mp.get_context("spawn").Process(target=_ipopt_warm, args=(job(0),))
+            warm = mp.get_context("spawn").Process(target=_ipopt_warm, args=(_job(args, Z0, P, 0),))
             warm.start()
     ct = compiled()
     t_lower, t_compile = ct["lower_s"], ct["compile_s"]
@@ -286,7 +365,6 @@ def main(argv=None) -> int:
                "compile_s": t_compile, "lower_s": t_lower, "driver": driver,
                "compile_times": ct, **_run_info()}  # fmt: skip
         out = Path(args.out or REPO / f"benchmarks/results/compile-{robot.name}.json")
-        out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(res, indent=2))
         print(f"wrote {out}")
         return 0
@@ -311,6 +389,7 @@ def main(argv=None) -> int:
     words = [s.status.word for s in sols]
     res = {
         "robot": robot.name, "points": B, "chunk": chunk, "nlp": prob.size_report(),
+        "settings": settings,
         "device": str(dev.device_kind), "platform": dev.platform,
         "compile_s": t_compile, "lower_s": t_lower, "driver": driver, "compile_times": ct,
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,
@@ -324,66 +403,29 @@ def main(argv=None) -> int:
         "iterations": [s.iterations for s in sols],
         "objective": [s.objective for s in sols],
         "max_violation": [s.max_violation for s in sols],
-        "targets": [list(map(float, p[:2])) for p in P],
+        "targets": targets,
         "peak_device_bytes": peak,
         "peak_device_mb_per_gait": None if peak is None else peak / 1e6 / chunk,
         **_run_info(),
     }  # fmt: skip
-    out = Path(args.out or REPO / f"benchmarks/results/solve-{robot.name}-{dev.platform}.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if args.ipopt_ref:
+        res["ipopt_ref"] = a = reference_agreement(ref, args.ipopt_ref, sols)
+        print(f"against {args.ipopt_ref}: status agrees on {a['status_agree']:.1%} of "
+              f"{a['points']}; ours converged on {a['ours_converged_where_reference_did']} of "
+              f"the {a['reference_converged']} IPOPT converged on; objective within 1e-6 on "
+              f"{a['objective_within_1e-6']} of {a['objective_compared']} (max rel diff "
+              f"{a['objective_rel_diff_max']:.1e})", flush=True)  # fmt: skip
     out.write_text(json.dumps(res, indent=2, default=str))  # again below, with the rest
     print(f"our solver: {res['status_counts']}, {t_solve:.1f} s, wrote {out}", flush=True)
     if not args.no_profile:
         res["profile"] = profile(prob, Z0, P, chunk)
         print(f"profile: {res['profile']}", flush=True)
     if args.ipopt_procs:
-        idx = np.linspace(0, B - 1, min(args.ipopt_points, B)).round().astype(int)
-        jobs = [job(i) for i in idx]
         if warm is not None:
             t_w = time.perf_counter()
             warm.join()
             print(f"IPOPT programs compiled (waited {time.perf_counter() - t_w:.1f} s)", flush=True)
-        t3 = time.perf_counter()
-        got = {}  # point -> result, written out as each one finishes
-        started = Path(tempfile.mkdtemp(prefix="ipopt-started-"))  # point -> solve start time
-
-        def running():  # the cold solves started and not finished: seconds run so far
-            now = time.time()
-            return {int(f.name): now - float(f.read_text()) for f in started.iterdir()
-                    if int(f.name) not in got or "status" not in got[int(f.name)]}  # fmt: skip
-
-        def record(running=None):  # the pool's figures so far, into res and the JSON
-            res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3, len(jobs),
-                                          running)  # fmt: skip
-            res["speedup_vs_pool"] = res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_estimate"]
-            res["speedup_vs_pool_lower_bound"] = (  # with every point finished: the ratio
-                res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_upper_bound"]
-            )
-            out.write_text(json.dumps(res, indent=2, default=str))
-
-        with _cpu_env(), mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
-            items = [(int(i), j, None, str(started)) for i, j in zip(idx, jobs, strict=True)]
-            if args.ipopt_from_ours:  # first: short, so every point gets its check
-                items = [(int(i), j, (sols[i].z, sols[i].y), str(started))
-                         for i, j in zip(idx, jobs, strict=True)] + items  # fmt: skip
-            it = pool.imap_unordered(_ipopt_worker, items)
-            for _ in items:
-                left = args.ipopt_deadline - (time.perf_counter() - t3)
-                try:
-                    i, r = it.next(timeout=max(left, 0.0)) if args.ipopt_deadline else it.next()
-                except mp.TimeoutError:
-                    print(f"IPOPT pool: deadline of {args.ipopt_deadline:.0f} s reached, "
-                          f"{sum('status' in r for r in got.values())} of {len(jobs)} points "
-                          "done from the guess", flush=True)  # fmt: skip
-                    record(running())
-                    break
-                got.setdefault(i, {}).update(r)
-                warm_start = "from_ours" in r
-                r = r["from_ours"] if warm_start else r
-                print(f"  IPOPT point {i}{' from our solution' if warm_start else ''}: "
-                      f"{r['status']} in {r['iterations']} iterations, "
-                      f"{r['solve_time_s']:.1f} s", flush=True)  # fmt: skip
-                record()
+        _pool(args, Z0, P, sols, res, out)
     show = {k: v for k, v in res.items() if k not in ("iterations", "objective", "max_violation",
                                                        "targets")}  # fmt: skip
     w = max(len(k) for k in show)
@@ -394,6 +436,75 @@ def main(argv=None) -> int:
     out.write_text(json.dumps(res, indent=2, default=str))
     print(f"wrote {out}")
     return 0
+
+
+def _job(args, Z0, P, i):
+    """An IPOPT process's work: point i of the grid."""
+    return (args.robot, args.intervals, Z0[i], P[i], args.max_iter, args.tol,
+            args.constr_viol_tol)  # fmt: skip
+
+
+def _cpu_name() -> str:
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return f"{line.split(':', 1)[1].strip()} x{os.cpu_count()}"
+    return platform.processor()
+
+
+def _pool(args, Z0, P, sols, res, out) -> dict:
+    """IPOPT on --ipopt-points of the grid in a pool of --ipopt-procs processes (and, with
+    --ipopt-from-ours, from our solutions first); the figures go into res["ipopt"] (and the
+    speedups, with ``sols``), the JSON rewritten as each point finishes. Returns point -> z
+    of the solves from the guess."""
+    B = len(P)
+    idx = np.linspace(0, B - 1, min(args.ipopt_points, B)).round().astype(int)
+    jobs = [_job(args, Z0, P, i) for i in idx]
+    t3 = time.perf_counter()
+    got, zs = {}, {}  # point -> result, written out as each one finishes; point -> z
+    started = Path(tempfile.mkdtemp(prefix="ipopt-started-"))  # point -> solve start time
+
+    def running():  # the cold solves started and not finished: seconds run so far
+        now = time.time()
+        return {int(f.name): now - float(f.read_text()) for f in started.iterdir()
+                if int(f.name) not in got or "status" not in got[int(f.name)]}  # fmt: skip
+
+    def record(running=None):  # the pool's figures so far, into res and the JSON
+        res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3, len(jobs),
+                                      running)  # fmt: skip
+        if sols is not None:
+            res["speedup_vs_pool"] = res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_estimate"]
+            res["speedup_vs_pool_lower_bound"] = (  # with every point finished: the ratio
+                res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_upper_bound"]
+            )
+        out.write_text(json.dumps(res, indent=2, default=str))
+
+    with _cpu_env(), mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
+        items = [(int(i), j, None, str(started)) for i, j in zip(idx, jobs, strict=True)]
+        if args.ipopt_from_ours and sols is not None:  # first: short, so every point gets its check
+            items = [(int(i), j, (sols[i].z, sols[i].y), str(started))
+                     for i, j in zip(idx, jobs, strict=True)] + items  # fmt: skip
+        it = pool.imap_unordered(_ipopt_worker, items)
+        for _ in items:
+            left = args.ipopt_deadline - (time.perf_counter() - t3)
+            try:
+                i, r = it.next(timeout=max(left, 0.0)) if args.ipopt_deadline else it.next()
+            except mp.TimeoutError:
+                print(f"IPOPT pool: deadline of {args.ipopt_deadline:.0f} s reached, "
+                      f"{sum('status' in r for r in got.values())} of {len(jobs)} points "
+                      "done from the guess", flush=True)  # fmt: skip
+                record(running())
+                break
+            if "_z" in r:
+                zs[i] = r.pop("_z")
+            got.setdefault(i, {}).update(r)
+            warm_start = "from_ours" in r
+            r = r["from_ours"] if warm_start else r
+            print(f"  IPOPT point {i}{' from our solution' if warm_start else ''}: "
+                  f"{r['status']} in {r['iterations']} iterations, "
+                  f"{r['solve_time_s']:.1f} s", flush=True)  # fmt: skip
+            record()
+    return zs
 
 
 if __name__ == "__main__":
