@@ -251,3 +251,22 @@ def test_touchdown_speed_rows(digit, rng):
     np.testing.assert_allclose(ic[-12:], np.concatenate([0.5 - v_td, 0.5 + v_td]), atol=1e-12)
     with pytest.raises(ConfigError, match="touchdown_speed"):
         GaitProblem(digit, GaitConfig(n_intervals=2, touchdown_speed=0.0))
+
+
+def test_guess_batch_in_sub_batches_on_cpu(prob, monkeypatch):
+    """On the CPU a batch of guesses larger than CPU_GUESS_BATCH is computed in calls of that
+    size (jax 0.10.2 hung on a batch of 121 Digit guesses): the same guesses, to rounding,
+    in the same order, padded or not."""
+    from hzdjax.collocation import guess
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the sub-batches are the CPU backend's")
+    P = np.stack([np.asarray(prob.targets(a, b)) for a in (0.3, 0.4, 0.5) for b in (0.6, 0.8)])
+    whole = guess.generic_guess_batch(prob, P[:5])  # 5 <= CPU_GUESS_BATCH: one call
+    monkeypatch.setattr(guess, "CPU_GUESS_BATCH", 2)
+    split = guess.generic_guess_batch(prob, P[:5])  # calls of 2, the last one padded
+    assert split.shape == whole.shape
+    np.testing.assert_allclose(split, whole, rtol=0, atol=1e-12)
+    padded = guess.generic_guess_batch(prob, P[:3], pad_to=5)
+    np.testing.assert_allclose(padded, whole[:3], rtol=0, atol=1e-12)
+    assert np.abs(whole[0] - whole[4]).max() > 1e-3  # distinct targets, distinct guesses

@@ -65,9 +65,10 @@ def generic_guess(prob: GaitProblem, p) -> np.ndarray:
 
 
 def generic_guess_batch(prob: GaitProblem, P, pad_to: int | None = None) -> np.ndarray:
-    """(B, n) generic guesses for a batch of targets P (B, 4), in one vmapped call; with
-    ``pad_to``, the call is padded to that many rows (batches of different sizes then share
-    one compiled program) and the B guesses returned."""
+    """(B, n) generic guesses for a batch of targets P (B, 4), in one vmapped call (on the
+    CPU, in calls of at most CPU_GUESS_BATCH); with ``pad_to``, the call is padded to that
+    many rows (batches of different sizes then share one compiled program) and the B guesses
+    returned."""
     key = ("batch", id(prob))
     if key not in _CACHE:
         _CACHE[key] = (prob, jax.jit(jax.vmap(lambda p: _generic_guess(prob, p))))
@@ -75,7 +76,21 @@ def generic_guess_batch(prob: GaitProblem, P, pad_to: int | None = None) -> np.n
     B = P.shape[0]
     if pad_to is not None and pad_to > B:
         P = np.concatenate([P, np.repeat(P[-1:], pad_to - B, 0)])
+    g = CPU_GUESS_BATCH
+    if jax.default_backend() == "cpu" and P.shape[0] > g:
+        # on the CPU in batches of g, one program for all: jax 0.10.2's CPU backend hung
+        # on the batch of 121 Digit guesses (every thread of the process idle, three runs
+        # of three, 2026-12-21), not on batches of 11; a guess differs from the whole
+        # batch's by rounding only (its lane moves its last bit)
+        n = -(-P.shape[0] // g) * g
+        P = np.concatenate([P, np.repeat(P[-1:], n - P.shape[0], 0)])
+        f = _CACHE[key][1]
+        Z = [np.asarray(f(jnp.asarray(P[i : i + g]))) for i in range(0, n, g)]
+        return np.concatenate(Z)[:B]
     return np.asarray(_CACHE[key][1](jnp.asarray(P)))[:B]
+
+
+CPU_GUESS_BATCH = 11  # the largest batch of guesses computed in one call on the CPU
 
 
 _CACHE: dict = {}
