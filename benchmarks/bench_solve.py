@@ -301,13 +301,8 @@ def main(argv=None) -> int:
     targets = [list(map(float, p[:2])) for p in P]
     ref = load_reference(args.ipopt_ref, settings, targets) if args.ipopt_ref else None
     if args.ipopt_only:
-        # the guesses in batches of 11: on jax 0.10.2's CPU backend the batch of 121 Digit
-        # guesses alone (no compilation beside it) hung three times out of three, every
-        # thread of the process idle (2026-12-21); a guess depends on its batch only to
-        # rounding (moved to another lane of a batch of 11: 1.4e-16 at most)
-        t0, g = time.perf_counter(), 11
-        Z0 = np.concatenate([generic_guess_batch(prob, P[i : i + g], pad_to=g)
-                             for i in range(0, B, g)])  # fmt: skip
+        t0 = time.perf_counter()
+        Z0 = generic_guess_batch(prob, P)  # on the CPU in batches of 11 (see there)
         print(f"{B} points, generic guesses in {time.perf_counter() - t0:.1f} s", flush=True)
         res = {"robot": robot.name, "points": B, "nlp": prob.size_report(), "settings": settings,
                "targets": targets, "cpu": _cpu_name(),
