@@ -5,7 +5,7 @@ optionally against IPOPT on the same NLPs in a pool of CPU processes.
         [--speeds 0.3 1.0 11] [--intervals 10] [--chunk 121] [--max-iter 500]
         [--hessian-chunk 16] [--ipopt-procs 16] [--ipopt-points 16] [--ipopt-deadline S]
         [--ipopt-from-ours] [--progress K] [--compile-only] [--one-program]
-        [--ipopt-only | --ipopt-ref REF.json] [--out benchmarks/results/solve-<robot>.json]
+        [--ipopt-only [--ipopt-resume] | --ipopt-ref REF.json] [--out benchmarks/results/solve-<robot>.json]
 
 Prints a table and writes JSON: wall time with and without compilation, gaits per second,
 status counts, iterations, peak device memory per gait (jax memory_stats, where the backend
@@ -277,6 +277,9 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt-only", action="store_true",
                     help="the IPOPT pool alone, on --ipopt-points of the grid: a reference for "
                     "--ipopt-ref (its solutions in an .npz beside the JSON)")  # fmt: skip
+    ap.add_argument("--ipopt-resume", action="store_true",
+                    help="with --ipopt-only: keep the points already in --out (same robot, "
+                    "grid and tolerances) and solve the others")  # fmt: skip
     ap.add_argument("--ipopt-ref", default=None, metavar="JSON",
                     help="compare our solutions with a reference written by --ipopt-only "
                     "(same robot, grid, intervals and tolerances)")  # fmt: skip
@@ -284,6 +287,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.ipopt_only and not args.ipopt_procs:
         ap.error("--ipopt-only needs --ipopt-procs")
+    if args.ipopt_resume and not args.ipopt_only:
+        ap.error("--ipopt-resume is for --ipopt-only")
     hzdjax.enable_compilation_cache()
     robot = hzdjax.load_robot(args.robot)
     prob = GaitProblem(robot, GaitConfig(n_intervals=args.intervals,
@@ -307,15 +312,30 @@ def main(argv=None) -> int:
         res = {"robot": robot.name, "points": B, "nlp": prob.size_report(), "settings": settings,
                "targets": targets, "cpu": _cpu_name(),
                **_run_info()}  # fmt: skip
-        zs = _pool(args, Z0, P, None, res, out)
-        np.savez_compressed(out.with_suffix(".npz"), points=np.array(sorted(zs)),
-                            z=np.stack([zs[i] for i in sorted(zs)]))  # fmt: skip
+        npz = out.with_suffix(".npz")
+        done, zs = {}, {}
+        if args.ipopt_resume and out.exists():  # the points of an earlier run, if the same
+            done = {int(k): v for k, v in
+                    load_reference(out, settings, targets)["ipopt"]["results"].items()}  # fmt: skip
+            if npz.exists():
+                with np.load(npz) as f:
+                    zs = dict(zip(f["points"].tolist(), f["z"], strict=True))
+            print(f"resuming {out}: {len(done)} points kept", flush=True)
+
+        def save_z(zs):  # beside the JSON, replaced whole as each point finishes
+            if zs:
+                tmp = npz.with_name(npz.stem + ".tmp.npz")
+                np.savez_compressed(tmp, points=np.array(sorted(zs)),
+                                    z=np.stack([zs[i] for i in sorted(zs)]))  # fmt: skip
+                tmp.replace(npz)
+
+        zs = _pool(args, Z0, P, None, res, out, done, zs, on_point=save_z)
         r = res["ipopt"]
         conv = sum(v["status"] == "converged" for v in r["results"].values())
         it = [v["iterations"] for v in r["results"].values()]
         print(f"IPOPT: {conv} / {len(it)} converged, iterations min {min(it)} median "
               f"{int(np.median(it))} max {max(it)}, {r['mean_solve_s_per_gait']:.1f} s a gait, "
-              f"wrote {out} and {out.with_suffix('.npz')}")  # fmt: skip
+              f"wrote {out} and {npz}")  # fmt: skip
         return 0
     solver = ipm.IpmSolver(prob.nlp, P[0], opts, split=False if args.one_program else None)
     # the solver's programs for the chunk, lowered then compiled ahead of time (split: the
@@ -415,7 +435,7 @@ def main(argv=None) -> int:
               f"the {a['reference_converged']} IPOPT converged on; objective within 1e-6 on "
               f"{a['objective_within_1e-6']} of {a['objective_compared']} (max rel diff "
               f"{a['objective_rel_diff_max']:.1e})", flush=True)  # fmt: skip
-    out.write_text(json.dumps(res, indent=2, default=str))  # again below, with the rest
+    _write_json(out, res)  # again below, with the rest
     print(f"our solver: {res['status_counts']}, {t_solve:.1f} s, wrote {out}", flush=True)
     if not args.no_profile:
         res["profile"] = profile(prob, Z0, P, chunk)
@@ -433,7 +453,7 @@ def main(argv=None) -> int:
         print(f"{k:<{w}}  {v}")
     it = np.asarray(res["iterations"])
     print(f"{'iterations':<{w}}  min {it.min()} median {int(np.median(it))} max {it.max()}")
-    out.write_text(json.dumps(res, indent=2, default=str))
+    _write_json(out, res)
     print(f"wrote {out}")
     return 0
 
@@ -452,16 +472,26 @@ def _cpu_name() -> str:
     return platform.processor()
 
 
-def _pool(args, Z0, P, sols, res, out) -> dict:
+def _write_json(out: Path, res: dict) -> None:
+    """The JSON replaced whole (written beside it, then renamed): never half-written."""
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(res, indent=2, default=str))
+    tmp.replace(out)
+
+
+def _pool(args, Z0, P, sols, res, out, done=None, zs=None, on_point=None) -> dict:
     """IPOPT on --ipopt-points of the grid in a pool of --ipopt-procs processes (and, with
     --ipopt-from-ours, from our solutions first); the figures go into res["ipopt"] (and the
-    speedups, with ``sols``), the JSON rewritten as each point finishes. Returns point -> z
-    of the solves from the guess."""
+    speedups, with ``sols``), the JSON rewritten as each point finishes, then ``on_point(zs)``
+    called. ``done`` (point -> result) and ``zs``: points kept from an earlier run, not solved
+    again. Returns point -> z of the solves from the guess."""
     B = len(P)
+    got, zs = dict(done or {}), dict(zs or {})  # point -> result; point -> z
     idx = np.linspace(0, B - 1, min(args.ipopt_points, B)).round().astype(int)
+    n_asked = len(idx)
+    idx = np.array([i for i in idx if "status" not in got.get(int(i), {})], int)
     jobs = [_job(args, Z0, P, i) for i in idx]
     t3 = time.perf_counter()
-    got, zs = {}, {}  # point -> result, written out as each one finishes; point -> z
     started = Path(tempfile.mkdtemp(prefix="ipopt-started-"))  # point -> solve start time
 
     def running():  # the cold solves started and not finished: seconds run so far
@@ -470,14 +500,16 @@ def _pool(args, Z0, P, sols, res, out) -> dict:
                 if int(f.name) not in got or "status" not in got[int(f.name)]}  # fmt: skip
 
     def record(running=None):  # the pool's figures so far, into res and the JSON
-        res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3, len(jobs),
+        res["ipopt"] = _ipopt_summary(args, sols, got, time.perf_counter() - t3, n_asked,
                                       running)  # fmt: skip
         if sols is not None:
             res["speedup_vs_pool"] = res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_estimate"]
             res["speedup_vs_pool_lower_bound"] = (  # with every point finished: the ratio
                 res["gaits_per_s"] / res["ipopt"]["pool_gaits_per_s_upper_bound"]
             )
-        out.write_text(json.dumps(res, indent=2, default=str))
+        _write_json(out, res)
+        if on_point is not None:
+            on_point(zs)
 
     with _cpu_env(), mp.get_context("spawn").Pool(args.ipopt_procs) as pool:
         items = [(int(i), j, None, str(started)) for i, j in zip(idx, jobs, strict=True)]
@@ -503,6 +535,8 @@ def _pool(args, Z0, P, sols, res, out) -> dict:
             print(f"  IPOPT point {i}{' from our solution' if warm_start else ''}: "
                   f"{r['status']} in {r['iterations']} iterations, "
                   f"{r['solve_time_s']:.1f} s", flush=True)  # fmt: skip
+            record()
+        if not items:
             record()
     return zs
 
