@@ -5,7 +5,8 @@ optionally against IPOPT on the same NLPs in a pool of CPU processes.
         [--speeds 0.3 1.0 11] [--intervals 10] [--chunk 121] [--max-iter 500]
         [--hessian-chunk 16] [--ipopt-procs 16] [--ipopt-points 16] [--ipopt-deadline S]
         [--ipopt-from-ours] [--progress K] [--compile-only] [--one-program]
-        [--ipopt-only [--ipopt-resume] | --ipopt-ref REF.json] [--out benchmarks/results/solve-<robot>.json]
+        [--ipopt-only [--ipopt-resume] | --ipopt-ref REF.json]
+        [--out benchmarks/results/solve-<robot>.json]
 
 Prints a table and writes JSON: wall time with and without compilation, gaits per second,
 status counts, iterations, peak device memory per gait (jax memory_stats, where the backend
