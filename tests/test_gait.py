@@ -255,18 +255,18 @@ def test_touchdown_speed_rows(digit, rng):
 
 def test_guess_batch_in_sub_batches_on_cpu(prob, monkeypatch):
     """On the CPU a batch of guesses larger than CPU_GUESS_BATCH is computed in calls of that
-    size (jax 0.10.2 hung on a batch of 121 Digit guesses): the same guesses, to rounding,
-    in the same order, padded or not."""
+    size (jax 0.10.2 hung on a batch of 121 Digit guesses): each row is its target's guess
+    (the unbatched one, to rounding), in order, padded or not."""
     from hzdjax.collocation import guess
 
     if jax.default_backend() != "cpu":
         pytest.skip("the sub-batches are the CPU backend's")
-    P = np.stack([np.asarray(prob.targets(a, b)) for a in (0.3, 0.4, 0.5) for b in (0.6, 0.8)])
-    whole = guess.generic_guess_batch(prob, P[:5])  # 5 <= CPU_GUESS_BATCH: one call
+    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in ((0.3, 0.6), (0.4, 0.8), (0.5, 0.7))])
+    one = np.stack([generic_guess(prob, p) for p in P])  # the module's unbatched program
     monkeypatch.setattr(guess, "CPU_GUESS_BATCH", 2)
-    split = guess.generic_guess_batch(prob, P[:5])  # calls of 2, the last one padded
-    assert split.shape == whole.shape
-    np.testing.assert_allclose(split, whole, rtol=0, atol=1e-12)
-    padded = guess.generic_guess_batch(prob, P[:3], pad_to=5)
-    np.testing.assert_allclose(padded, whole[:3], rtol=0, atol=1e-12)
-    assert np.abs(whole[0] - whole[4]).max() > 1e-3  # distinct targets, distinct guesses
+    split = guess.generic_guess_batch(prob, P)  # calls of 2, the last one padded
+    assert split.shape == one.shape
+    np.testing.assert_allclose(split, one, rtol=0, atol=1e-12)
+    padded = guess.generic_guess_batch(prob, P[:1], pad_to=3)
+    np.testing.assert_allclose(padded, one[:1], rtol=0, atol=1e-12)
+    assert np.abs(one[0] - one[2]).max() > 1e-3  # distinct targets, distinct guesses
