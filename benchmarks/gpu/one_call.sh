@@ -3,8 +3,9 @@
 # PD, 20 steps) started side by side in their own process sessions, then the whole-body QP at
 # 1 kHz in a batch of 4096 standing robots in the foreground: it shares the GPU with the two
 # validations, so its cost per control step is an upper bound. Then waiting for both
-# validations with the time left, and bench_rollout if time is still left. Everything comes back in $OUT/all.tar.gz (the logs, CSVs,
-# JSON, summary, library.h5), the CSVs and the timing JSON also as files.
+# validations with the time left, and bench_rollout if time is still left. Everything comes
+# back in $OUT/all.tar.gz (the logs, CSVs, JSON, summary, library.h5), the CSVs and the
+# timing JSON also as files.
 source benchmarks/gpu/env.sh || exit 1
 library
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
