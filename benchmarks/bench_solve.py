@@ -104,10 +104,7 @@ def _ipopt_summary(args, sols, got: dict, wall: float, n_jobs: int, running=None
             if ours and "from_ours" in r and r["from_ours"]["status"] == "converged"}  # fmt: skip
     n_ours = sum("from_ours" in r for r in got.values())
     got = {i: r for i, r in got.items() if "status" in r}  # from the guess
-    rel = {str(i): abs(sols[i].objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
-           for i, r in got.items()
-           if ours and r["status"] == "converged"
-           and sols[i].status.word == "converged"}  # fmt: skip
+    rel = _objective_rel_diffs(sols, got) if ours else {}
     per_gait = float(np.mean([r["solve_time_s"] for r in got.values()])) if got else np.nan
     times = [r["solve_time_s"] for r in got.values()] + list((running or {}).values())
     bound = float(np.mean(times)) if times else np.nan
@@ -186,6 +183,13 @@ def _ipopt_worker(item):
                    "_z": np.asarray(sol.z)}  # fmt: skip
 
 
+def _objective_rel_diffs(sols, results: dict) -> dict:
+    """str(point) -> |ours - IPOPT's| / |IPOPT's| objective where both converged."""
+    return {str(i): abs(sols[int(i)].objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
+            for i, r in results.items()
+            if r["status"] == "converged" and sols[int(i)].status.word == "converged"}  # fmt: skip
+
+
 REF_KEYS = ("robot", "intervals", "tol", "constr_viol_tol", "max_iter")
 
 
@@ -212,9 +216,7 @@ def reference_agreement(ref: dict, path, sols) -> dict:
     generic guesses on the same grid and tolerances, solved earlier, e.g. on a CPU): status
     agreement, and the objectives' relative differences where both converged."""
     got = ref["ipopt"]["results"]
-    rel = {i: abs(sols[int(i)].objective - r["objective"]) / max(abs(r["objective"]), 1e-12)
-           for i, r in got.items()
-           if r["status"] == "converged" and sols[int(i)].status.word == "converged"}  # fmt: skip
+    rel = _objective_rel_diffs(sols, got)
     ref_conv = [i for i, r in got.items() if r["status"] == "converged"]
     ours_on_those = sum(sols[int(i)].status.word == "converged" for i in ref_conv)
     far = {i: d for i, d in rel.items() if d > 1e-6}

@@ -74,20 +74,19 @@ def generic_guess_batch(prob: GaitProblem, P, pad_to: int | None = None) -> np.n
         _CACHE[key] = (prob, jax.jit(jax.vmap(lambda p: _generic_guess(prob, p))))
     P = np.asarray(P)
     B = P.shape[0]
-    if pad_to is not None and pad_to > B:
-        P = np.concatenate([P, np.repeat(P[-1:], pad_to - B, 0)])
-    g = CPU_GUESS_BATCH
-    if jax.default_backend() == "cpu" and P.shape[0] > g:
+    n, g = max(B, pad_to or B), CPU_GUESS_BATCH
+    cpu = jax.default_backend() == "cpu" and n > g
+    if cpu:
         # on the CPU in batches of g, one program for all: jax 0.10.2's CPU backend hung
         # on the batch of 121 Digit guesses (every thread of the process idle, three runs
         # of three, 2026-12-21), not on batches of 11; a guess differs from the whole
         # batch's by rounding only (its lane moves its last bit)
-        n = -(-P.shape[0] // g) * g
-        P = np.concatenate([P, np.repeat(P[-1:], n - P.shape[0], 0)])
-        f = _CACHE[key][1]
-        Z = [np.asarray(f(jnp.asarray(P[i : i + g]))) for i in range(0, n, g)]
-        return np.concatenate(Z)[:B]
-    return np.asarray(_CACHE[key][1](jnp.asarray(P)))[:B]
+        n = -(-n // g) * g
+    P = np.concatenate([P, np.repeat(P[-1:], n - B, 0)])
+    f = _CACHE[key][1]
+    step = g if cpu else n
+    Z = [np.asarray(f(jnp.asarray(P[i : i + step]))) for i in range(0, n, step)]
+    return np.concatenate(Z)[:B]
 
 
 CPU_GUESS_BATCH = 11  # the largest batch of guesses computed in one call on the CPU
