@@ -211,11 +211,15 @@ def load_reference(path, settings: dict, targets) -> dict:
     return ref
 
 
-def reference_agreement(ref: dict, path, sols) -> dict:
+def reference_agreement(ref: dict, path, sols, points=None) -> dict:
     """Our solutions against a reference written by ``--ipopt-only`` (IPOPT from the same
     generic guesses on the same grid and tolerances, solved earlier, e.g. on a CPU): status
-    agreement, and the objectives' relative differences where both converged."""
-    got = ref["ipopt"]["results"]
+    agreement, and the objectives' relative differences where both converged. ``points``:
+    the grid points ``sols`` are of (default: all, in order); the reference's others are
+    left out."""
+    points = range(len(sols)) if points is None else points
+    sols = dict(zip(map(int, points), sols, strict=True))  # grid point -> our solution
+    got = {i: r for i, r in ref["ipopt"]["results"].items() if int(i) in sols}
     rel = _objective_rel_diffs(sols, got)
     ref_conv = [i for i, r in got.items() if r["status"] == "converged"]
     ours_on_those = sum(sols[int(i)].status.word == "converged" for i in ref_conv)
@@ -286,8 +290,13 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt-ref", default=None, metavar="JSON",
                     help="compare our solutions with a reference written by --ipopt-only "
                     "(same robot, grid, intervals and tolerances)")  # fmt: skip
+    ap.add_argument("--only", type=int, nargs="+", default=None, metavar="I",
+                    help="our solver on these points of the grid alone (numbered step "
+                    "length first, then speed: 0 .. n-1), to check with --ipopt-ref")  # fmt: skip
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    if args.only and (args.ipopt_procs or args.ipopt_only):
+        ap.error("--only is for our solver alone (no --ipopt-procs, no --ipopt-only)")
     if args.ipopt_only and not args.ipopt_procs:
         ap.error("--ipopt-only needs --ipopt-procs")
     if args.ipopt_resume and not args.ipopt_only:
@@ -308,6 +317,14 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     targets = [list(map(float, p[:2])) for p in P]
     ref = load_reference(args.ipopt_ref, settings, targets) if args.ipopt_ref else None
+    sel = np.arange(B)  # the grid points our solver solves
+    if args.only:
+        bad = [i for i in args.only if not 0 <= i < B]
+        if bad:
+            ap.error(f"--only: point {bad[0]} is not on the grid of {B} points (0 .. {B - 1})")
+        sel = np.array(sorted(set(args.only)))
+        pts, P, targets, B = [pts[i] for i in sel], P[sel], [targets[i] for i in sel], len(sel)
+        chunk = args.chunk or B
     if args.ipopt_only:
         t0 = time.perf_counter()
         Z0 = generic_guess_batch(prob, P)  # on the CPU in batches of 11 (see there)
@@ -427,12 +444,13 @@ def main(argv=None) -> int:
         "objective": [s.objective for s in sols],
         "max_violation": [s.max_violation for s in sols],
         "targets": targets,
+        "grid_points": sel.tolist(),
         "peak_device_bytes": peak,
         "peak_device_mb_per_gait": None if peak is None else peak / 1e6 / chunk,
         **_run_info(),
     }  # fmt: skip
     if args.ipopt_ref:
-        res["ipopt_ref"] = a = reference_agreement(ref, args.ipopt_ref, sols)
+        res["ipopt_ref"] = a = reference_agreement(ref, args.ipopt_ref, sols, sel)
         print(f"against {args.ipopt_ref}: status agrees on {a['status_agree']:.1%} of "
               f"{a['points']}; ours converged on {a['ours_converged_where_reference_did']} of "
               f"the {a['reference_converged']} IPOPT converged on; objective within 1e-6 on "
@@ -450,7 +468,7 @@ def main(argv=None) -> int:
             print(f"IPOPT programs compiled (waited {time.perf_counter() - t_w:.1f} s)", flush=True)
         _pool(args, Z0, P, sols, res, out)
     show = {k: v for k, v in res.items() if k not in ("iterations", "objective", "max_violation",
-                                                       "targets")}  # fmt: skip
+                                                       "targets", "grid_points")}  # fmt: skip
     w = max(len(k) for k in show)
     for k, v in show.items():
         print(f"{k:<{w}}  {v}")

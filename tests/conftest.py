@@ -22,14 +22,40 @@ REPO = Path(__file__).resolve().parents[1]
 REFERENCE = REPO.parent / "shared" / "reference" / "digit" / "digit-v3-fast.xml"
 
 
+# robots, gait problems and IPOPT solvers come from the sweep runner's per-process memo: the
+# tests and the sweeps they run share one of each (their traced and compiled programs too)
+
+
 @pytest.fixture(scope="session")
 def digit():
-    return hzdjax.load_robot("digit")
+    from hzdjax.sweep.runner import shared_robot
+
+    return shared_robot("digit")
 
 
 @pytest.fixture(scope="session")
 def fivelink():
-    return hzdjax.load_robot("fivelink")
+    from hzdjax.sweep.runner import shared_robot
+
+    return shared_robot("fivelink")
+
+
+@pytest.fixture(scope="session")
+def shared_problem():
+    """f(robot, n_intervals, **config) -> the GaitProblem of these settings, shared (above)."""
+    from hzdjax.collocation import GaitConfig
+    from hzdjax.sweep.runner import shared_problem
+
+    return lambda robot, n, **c: shared_problem(robot.path, GaitConfig(n_intervals=n, **c))
+
+
+@pytest.fixture(scope="session")
+def shared_ipopt():
+    """f(problem, targets) -> the problem's IPOPT solver, its callbacks compiled once."""
+    from hzdjax.collocation import generic_guess
+    from hzdjax.sweep.backends import ipopt_solver
+
+    return lambda prob, p: ipopt_solver(prob, p, generic_guess(prob, p))
 
 
 @pytest.fixture

@@ -23,8 +23,8 @@ cyipopt = pytest.importorskip("cyipopt")
 
 
 @pytest.fixture(scope="module")
-def prob(fivelink):
-    return GaitProblem(fivelink, GaitConfig(n_intervals=N_INTERVALS))
+def prob(fivelink, shared_problem):  # test_ipm.py's too
+    return shared_problem(fivelink, N_INTERVALS)
 
 
 @pytest.fixture(scope="module")
@@ -33,10 +33,8 @@ def targets(prob):
 
 
 @pytest.fixture(scope="module")
-def solver(prob, targets):
-    from hzdjax.solver.ipopt import IpoptSolver
-
-    return IpoptSolver(prob.nlp, targets)
+def solver(prob, targets, shared_ipopt):
+    return shared_ipopt(prob, targets)
 
 
 @pytest.fixture(scope="module")

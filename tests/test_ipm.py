@@ -20,8 +20,8 @@ POINTS = [(0.4, 0.8), (0.3, 0.6)]
 
 
 @pytest.fixture(scope="module")
-def prob(fivelink):
-    return GaitProblem(fivelink, GaitConfig(n_intervals=N_INTERVALS))
+def prob(fivelink, shared_problem):  # test_gait.py's: its IPOPT solver and guesses too
+    return shared_problem(fivelink, N_INTERVALS)
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +40,8 @@ def ipm_solutions(prob, batch):
 
 
 @pytest.fixture(scope="module")
-def ipopt_ref(prob, batch):
-    from hzdjax.solver.ipopt import IpoptSolver
-
-    return IpoptSolver(prob.nlp, batch[1][0])
+def ipopt_ref(prob, batch, shared_ipopt):
+    return shared_ipopt(prob, batch[1][0])
 
 
 @pytest.fixture(scope="module")

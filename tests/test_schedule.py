@@ -56,7 +56,9 @@ def test_speed_ramp_followed(library):
 
 
 def test_cli_simulate_and_bad_input(library, capsys):
-    assert cli.main(["simulate", str(library), "--speeds", "0.7:0.8", "--steps", "3"]) == 0
+    # the schedule above again: its rollout is already compiled (hzdjax.sim.schedule._rollout)
+    argv = ["simulate", str(library), "--speeds", "0.6:0.8", "--steps", str(STEPS)]
+    assert cli.main(argv) == 0
     out = capsys.readouterr().out
     assert SCHEDULE in out and "measured" in out
     assert cli.main(["simulate", str(library), "--speeds", "0.2:0.8"]) == 2

@@ -50,14 +50,13 @@ cyipopt = pytest.importorskip("cyipopt")
 
 
 @pytest.fixture(scope="session")
-def five_gait(fivelink):
+def five_gait(fivelink, shared_problem, shared_ipopt):
     """(problem, gait) of a five-link gait solved by IPOPT from the generic guess."""
     from hzdjax.solver import Status
-    from hzdjax.solver.ipopt import IpoptSolver
 
-    prob = GaitProblem(fivelink, GaitConfig(n_intervals=N_INTERVALS))
+    prob = shared_problem(fivelink, N_INTERVALS)  # the sweeps' (test_schedule.py's) too
     p = prob.targets(STEP, SPEED)
-    sol = IpoptSolver(prob.nlp, p).solve(generic_guess(prob, p), p)
+    sol = shared_ipopt(prob, p).solve(generic_guess(prob, p), p)
     assert sol.status in (Status.CONVERGED, Status.ACCEPTABLE), sol.message
     return prob, prob.unpack(sol.z)
 

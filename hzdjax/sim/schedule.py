@@ -86,6 +86,25 @@ def parse_speeds(text: str, field: str = "--speeds") -> tuple[float, float]:
     return a, b
 
 
+_ROLLOUTS: dict = {}  # (robot, phase, duration) -> (robot, SimSetup, BatchRollout)
+_ROLLOUTS_KEPT = 8
+
+
+def _rollout(robot, phase: str, duration: float):
+    """The schedule's SimSetup and rollout, made once a process for the same robot, phase
+    and duration: the same schedule again runs the programs already traced and compiled."""
+    from hzdjax.sim import rollout as ro
+    from hzdjax.sim.control import ControlConfig
+
+    key = (id(robot), phase, duration)
+    if key not in _ROLLOUTS:
+        while len(_ROLLOUTS) >= _ROLLOUTS_KEPT:  # the oldest first
+            del _ROLLOUTS[next(iter(_ROLLOUTS))]
+        sx = ro.setup(robot, ControlConfig(phase=phase))
+        _ROLLOUTS[key] = (robot, sx, ro.make_rollout(sx, duration, scheduled=True))
+    return _ROLLOUTS[key][1:]
+
+
 def simulate_schedule(folder, speeds=(0.3, 0.8), steps: int = 10,
                       step_length: float | None = None, phase: str = "state",
                       tol: float = 0.10) -> ScheduleResult:  # fmt: skip
@@ -96,7 +115,7 @@ def simulate_schedule(folder, speeds=(0.3, 0.8), steps: int = 10,
     import hzdjax
     from hzdjax.library import GaitLibrary
     from hzdjax.sim import rollout as ro
-    from hzdjax.sim.control import ControlConfig, control_params
+    from hzdjax.sim.control import control_params
     from hzdjax.sim.initial import initial_state
     from hzdjax.sim.validate import library_problem, load_gaits
 
@@ -116,13 +135,12 @@ def simulate_schedule(folder, speeds=(0.3, 0.8), steps: int = 10,
     plan = [blend_gaits([loaded[i] for i in q.weights], list(q.weights.values()))
             for q in queries]  # fmt: skip
     robot, prob = library_problem(lib)
-    sx = ro.setup(robot, ControlConfig(phase=phase))
+    T = np.array([g.T for g in plan])
+    duration = float(T.sum()) * DURATION_FACTOR
+    sx, f = _rollout(robot, phase, duration)
     params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in plan])
     params = jax.tree.map(lambda a: a[None], params)  # one "gait" (the schedule)
     s0 = initial_state(robot, plan[0])
-    T = np.array([g.T for g in plan])
-    duration = float(T.sum()) * DURATION_FACTOR
-    f = ro.make_rollout(sx, duration, scheduled=True)
     out = f(params, jnp.asarray(s0.qpos)[None], jnp.asarray(s0.qvel)[None],
             ro.stack([ro.nominal(robot)]))  # fmt: skip
     ev = jax.tree.map(lambda a: np.asarray(a)[0, 0], out.events)

@@ -113,15 +113,24 @@ def _jax_solver(problem, p_example, o: SolveOptions):
     )
 
 
-def _solve_ipopt(problem, P, Z0, o: SolveOptions) -> list[Solution]:
-    from hzdjax.solver.ipopt import IpoptOptions, IpoptSolver
+def ipopt_solver(problem, p, z0):
+    """The IPOPT solver of ``problem``, made and its callbacks compiled (at the targets ``p``
+    and guess ``z0``, which fix the shapes only) once a process: the ipopt backend's, shared
+    with whoever else asks for the same problem (:func:`hzdjax.sweep.runner.shared_problem`)."""
+    from hzdjax.solver.ipopt import IpoptSolver
 
     def build():
-        solver = IpoptSolver(problem.nlp, jnp.asarray(P[0]))
-        solver.warmup(Z0[0], P[0])  # compile every callback: solve times exclude compilation
+        solver = IpoptSolver(problem.nlp, jnp.asarray(p))
+        solver.warmup(z0, p)  # compile every callback: solve times exclude compilation
         return solver
 
-    solver = _cached(problem, ("ipopt",), build)
+    return _cached(problem, ("ipopt",), build)
+
+
+def _solve_ipopt(problem, P, Z0, o: SolveOptions) -> list[Solution]:
+    from hzdjax.solver.ipopt import IpoptOptions
+
+    solver = ipopt_solver(problem, P[0], Z0[0])
     opts = IpoptOptions(tol=o.tol, max_iter=o.max_iter)
     out = []
     for p, z0 in zip(P, Z0, strict=True):

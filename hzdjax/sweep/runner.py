@@ -132,12 +132,11 @@ class SweepResult:
 
 def prepare(cfg: SweepConfig) -> Setup:
     """Robot, gait problem, resolved config, grid and plan (nothing written)."""
-    import hzdjax
-    from hzdjax.collocation import GaitConfig, GaitProblem
+    from hzdjax.collocation import GaitConfig
     from hzdjax.robot import resolve
 
     path = str(resolve(cfg.robot).resolve())
-    robot = _memo(_ROBOTS, path, lambda: hzdjax.load_robot(path))
+    robot = shared_robot(path)
     if robot.base == "planar" and "step_width" in cfg.grid:
         raise ConfigError(cfg.file, "grid.step_width", f"{robot.name} is planar: no step width")
     if robot.base == "planar" and cfg.limits.foot_gap is not None:
@@ -157,7 +156,7 @@ def prepare(cfg: SweepConfig) -> Setup:
         T_min=cfg.limits.step_time[0],
         T_max=cfg.limits.step_time[1],
     )
-    problem = _memo(_PROBLEMS, (path, gc), lambda: GaitProblem(robot, gc))
+    problem = shared_problem(path, gc)
     p = np.asarray(problem.targets(1.0, 1.0))
     defaults = {"step_width": problem.nominal_step_width, "clearance": p[3], "friction": gc.mu,
                 "objective_scale": gc.objective_scale,
@@ -167,6 +166,33 @@ def prepare(cfg: SweepConfig) -> Setup:
     res = resolve_config(cfg, defaults)
     grid = make_grid(res)
     return Setup(res, robot, problem, grid, make_plan(res, grid))
+
+
+def shared_robot(robot):
+    """The Robot ``robot`` (a name, folder or robot.yaml path), loaded once a process: the
+    sweeps' own, shared with whoever else asks (the tests, a notebook)."""
+    import hzdjax
+    from hzdjax.robot import resolve
+
+    path = str(resolve(robot).resolve())
+    return _memo(_ROBOTS, path, lambda: hzdjax.load_robot(path))
+
+
+def shared_problem(robot, config):
+    """The GaitProblem of ``robot`` (as :func:`shared_robot`) under ``config`` (a
+    GaitConfig; no friction: the robot's), built once a process and shared with the sweeps
+    of the same robot and settings, and with them its compiled programs (generic guess,
+    IPOPT's callbacks: :func:`hzdjax.sweep.backends.ipopt_solver`)."""
+    import dataclasses
+
+    from hzdjax.collocation import GaitProblem
+    from hzdjax.robot import resolve
+
+    path = str(resolve(robot).resolve())
+    r = shared_robot(path)
+    if config.mu is None:  # as the sweep's config resolves it: one key for the same problem
+        config = dataclasses.replace(config, mu=r.friction)
+    return _memo(_PROBLEMS, (path, config), lambda: GaitProblem(r, config))
 
 
 def _memo(cache: dict, key, build):
