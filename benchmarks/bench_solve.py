@@ -307,7 +307,6 @@ def main(argv=None) -> int:
                                          hessian_chunk=args.hessian_chunk))  # fmt: skip
     pts, P = grid(args, prob)
     B = len(pts)
-    chunk = args.chunk or B
     opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
                           constr_viol_tol=args.constr_viol_tol)  # fmt: skip
     settings = {"robot": robot.name, "intervals": args.intervals, "tol": args.tol,
@@ -324,7 +323,7 @@ def main(argv=None) -> int:
             ap.error(f"--only: point {bad[0]} is not on the grid of {B} points (0 .. {B - 1})")
         sel = np.array(sorted(set(args.only)))
         pts, P, targets, B = [pts[i] for i in sel], P[sel], [targets[i] for i in sel], len(sel)
-        chunk = args.chunk or B
+    chunk = args.chunk or B
     if args.ipopt_only:
         t0 = time.perf_counter()
         Z0 = generic_guess_batch(prob, P)  # on the CPU in batches of 11 (see there)

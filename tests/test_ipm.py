@@ -186,13 +186,13 @@ def _grid(prob, steps, speeds, max_iter):
     """A grid (steps x speeds) from the generic guess, ours in one batch -> (points, targets,
     guesses, our solutions, an IPOPT solver of the same NLP)."""
     from hzdjax.collocation import generic_guess_batch
-    from hzdjax.solver.ipopt import IpoptSolver
+    from hzdjax.sweep.backends import ipopt_solver
 
     pts = [(a, b) for a in steps for b in speeds]
     P = np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
     Z0 = generic_guess_batch(prob, P)
     ours = IpmSolver(prob.nlp, P[0], IpmOptions(max_iter=max_iter)).solve_batch(Z0, P)
-    return pts, P, Z0, ours, IpoptSolver(prob.nlp, P[0])
+    return pts, P, Z0, ours, ipopt_solver(prob, P[0], Z0[0])  # the module's, for its prob
 
 
 @pytest.mark.slow
