@@ -8,7 +8,7 @@ start_wbc
 BUDGET=$(left) bash benchmarks/gpu/wait.sh
 grep -q "^exit" runs/wbc.log || exit 0
 L=$(left)
-if [ "$L" -gt 150 ]; then
+if [ -z "$SKIP_PD" ] && [ "$L" -gt 150 ]; then  # SKIP_PD=1: the PD validation is at hand
   timeout "$L" python3 -m hzdjax.cli validate runs/df --steps 20 --controller pd 2>&1 | tee "$OUT/validate_pd.log" | tail -n 12
   cp runs/df/validation.csv "$OUT/" 2>/dev/null
 fi
