@@ -80,6 +80,12 @@ def main(argv=None) -> int:
     from hzdjax.sim import validate as V
 
     hzdjax.enable_compilation_cache()
+    t_start = time.perf_counter()
+
+    def note(what):  # stage times on stderr: where a slow run spends its time
+        print(f"[{time.perf_counter() - t_start:6.1f} s] {a.variant}: {what}", file=sys.stderr,
+              flush=True)  # fmt: skip
+
     try:
         lib = GaitLibrary.load(Path(a.library))
     except HzdError as e:
@@ -99,11 +105,13 @@ def main(argv=None) -> int:
         from hzdjax.sim.wbc_walk import make_walk_step
 
         step = make_walk_step(make_wbc(inp.robot, qp=_qp_options(a.variant)), sx.ctl)
+    note(f"inputs of {len(idx)} gaits ready")
     perts = ro.stack([ro.nominal(inp.robot)])
     f = ro.make_rollout(sx, a.seconds, step=step)
     t0 = time.perf_counter()
     f.compile(inp.params, inp.qpos, inp.qvel, perts)
     compile_s = time.perf_counter() - t0
+    note(f"compiled in {compile_s:.1f} s")
     steps = f.physics_steps
     lock = open(a.lock, "a") if a.lock else None
     if lock:
@@ -114,6 +122,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             jax.block_until_ready(f(inp.params, inp.qpos, inp.qvel, perts))
             runs.append(time.perf_counter() - t0)
+            note(f"{steps} steps in {runs[-1]:.2f} s")
     finally:
         if lock:
             fcntl.flock(lock, fcntl.LOCK_UN)
