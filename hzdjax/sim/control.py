@@ -248,12 +248,25 @@ def torso_map(robot: Robot) -> np.ndarray:
     return _one_joint_per_axis(dbase[[5, 4]], stance, 2)  # roll, pitch
 
 
+_SITE_FNS: dict = {}  # (id(opt), site) -> (opt, jitted node positions of the site)
+
+
+def _site_fn(opt, site: int):
+    """The site's positions at a gait's nodes, jitted once per (model, site): a fresh
+    jit per gait traced and compiled the kinematics again each time."""
+    hit = _SITE_FNS.get((id(opt), site))
+    if hit is not None and hit[0] is opt:
+        return hit[1]
+    fn = jax.jit(jax.vmap(lambda q: hm.all_sites(opt, hm.forward_kinematics(opt, q)).pos[site]))
+    _SITE_FNS[(id(opt), site)] = (opt, fn)
+    return fn
+
+
 def _base_rel_nodes(prob, gait) -> np.ndarray:
     """(nn, 3) base position minus the stance foot's (site) at every node (opt model; the
     base's y and z are 0 where the robot has no such coordinate)."""
     opt = prob.robot.opt
-    site = lambda q: hm.all_sites(opt, hm.forward_kinematics(opt, q)).pos[prob.site_st]
-    foot = np.asarray(jax.jit(jax.vmap(site))(jnp.asarray(gait.q)))
+    foot = np.asarray(_site_fn(opt, int(prob.site_st))(jnp.asarray(gait.q)))
     q = np.asarray(gait.q)
     col = lambda j: q[:, opt.jnt_qposadr[opt.joint_id(j)]] if j in opt.jnt_names else 0 * q[:, 0]
     return np.stack([col("base_x"), col("base_y"), col("base_z")], 1) - foot
@@ -349,9 +362,22 @@ def _output_order(robot, prob) -> np.ndarray:
     return np.array([out.index(int(opt.jnt_qposadr[opt.joint_id(j)])) for j in robot.actuators])
 
 
+_GAINS: dict = {}  # (id(ctl), id(robot)) -> (ctl, robot, (kp, kd)): the same for every gait
+
+
 def _gains(ctl: Controller, robot: Robot):
     """kp = I omega^2, kd = 2 zeta omega I per sim actuator, I from the opt mass matrix at
-    the nominal pose (held joints: the sim model's own diagonal at the nominal pose)."""
+    the nominal pose (held joints: the sim model's own diagonal at the nominal pose);
+    computed once per (controller, robot)."""
+    hit = _GAINS.get((id(ctl), id(robot)))
+    if hit is not None and hit[0] is ctl and hit[1] is robot:
+        return hit[2]
+    kpkd = _gains_of(ctl, robot)
+    _GAINS[(id(ctl), id(robot))] = (ctl, robot, kpkd)
+    return kpkd
+
+
+def _gains_of(ctl: Controller, robot: Robot):
     c = ctl.config
     M_opt = np.asarray(jax.jit(lambda q: hm.mass_matrix(robot.opt, q))(robot.q_nominal))
     m = robot.sim_mj

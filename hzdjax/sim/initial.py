@@ -82,21 +82,42 @@ def _close_loops_velocity(robot: Robot, q: jnp.ndarray, v: jnp.ndarray) -> jnp.n
     return v.at[idx].add(-dv)
 
 
+_START_FNS: dict = {}  # id(robot) -> (robot, jitted opt start -> sim state)
+
+
+def _start_fn(robot: Robot):
+    """One jitted function per robot (kept while the robot lives): the opt model's first
+    node -> (loop residual before projection, sim qpos, sim qvel). Jitted once instead of
+    run eagerly: eager, the loop projection's fori_loop and the kinematics are a few
+    thousand dispatches and a dozen compiles per gait (2.2 s a gait on a 2-core CPU)."""
+    hit = _START_FNS.get(id(robot))
+    if hit is not None and hit[0] is robot:
+        return hit[1]
+
+    def start(q0, v0):
+        res = jnp.zeros((), q0.dtype)
+        if robot.opt.loops:
+            from hzdjax import model as hm
+
+            res = jnp.abs(hm.loop_closures(robot.opt, q0).residual).max()
+            q0 = project_loops(robot, q0)
+            v0 = _close_loops_velocity(robot, q0, v0)
+        qpos, qvel = robot.to_sim(q0, v0)
+        return res, qpos, qvel
+
+    fn = jax.jit(start)
+    _START_FNS[id(robot)] = (robot, fn)
+    return fn
+
+
 def initial_state(robot: Robot, gait, penetration: float = 0.0) -> InitialState:
     """Sim (qpos, qvel) at the gait's first node, stance foot at ``penetration`` (m, >= 0)
     below the floor surface (0: touching)."""
     q0 = jnp.asarray(gait.q[0], jnp.float64)
     v0 = jnp.asarray(gait.v[0], jnp.float64)
-    res = 0.0
-    if robot.opt.loops:
-        from hzdjax import model as hm
-
-        res = float(jnp.abs(hm.loop_closures(robot.opt, q0).residual).max())
-        q0 = project_loops(robot, q0)
-        v0 = _close_loops_velocity(robot, q0, v0)
-    qpos, qvel = jax.jit(robot.to_sim)(q0, v0)
+    res, qpos, qvel = _start_fn(robot)(q0, v0)
     qpos, qvel = np.array(qpos), np.array(qvel)
     stance = 0  # the gait's stance is the left foot
     shift = -(foot_clearance(robot, qpos)[stance] + penetration)
     qpos[base_height_index(robot)] += shift
-    return InitialState(qpos, qvel, float(shift), foot_clearance(robot, qpos), res)
+    return InitialState(qpos, qvel, float(shift), foot_clearance(robot, qpos), float(res))

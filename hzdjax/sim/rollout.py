@@ -65,9 +65,24 @@ def nominal(robot: Robot, **kw) -> Perturbation:
     return p._replace(**{k: jnp.asarray(v, jnp.float64) for k, v in kw.items()})
 
 
+def on_host():
+    """A context for the per-gait preparation of rollouts (controller parameters, initial
+    states: a few hundred small eager JAX ops and jits a gait) on the CPU backend: on a GPU
+    each of them is a kernel launch or a compile (272 s for the 121 gaits of the 11 x 11
+    Digit library on an H200, measured), on the CPU milliseconds. Leave the context with
+    :func:`stack` (or ``jnp.asarray(np.asarray(x))``) to place the results on the default
+    device."""
+    import contextlib
+
+    if jax.default_backend() == "cpu":
+        return contextlib.nullcontext()
+    return jax.default_device(jax.devices("cpu")[0])
+
+
 def stack(items):
-    """Stack pytrees (perturbations, controller params) along a new leading axis."""
-    return jax.tree.map(lambda *x: jnp.stack(x), *items)
+    """Stack pytrees (perturbations, controller params) along a new leading axis, on the
+    default device (whatever device the items are on: see :func:`on_host`)."""
+    return jax.tree.map(lambda *x: jnp.asarray(np.stack([np.asarray(a) for a in x])), *items)
 
 
 class Log(NamedTuple):

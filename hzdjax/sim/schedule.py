@@ -138,9 +138,10 @@ def simulate_schedule(folder, speeds=(0.3, 0.8), steps: int = 10,
     T = np.array([g.T for g in plan])
     duration = float(T.sum()) * DURATION_FACTOR
     sx, f = _rollout(robot, phase, duration)
-    params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in plan])
-    params = jax.tree.map(lambda a: a[None], params)  # one "gait" (the schedule)
-    s0 = initial_state(robot, plan[0])
+    with ro.on_host():  # per-step eager work (see there)
+        per_step = [control_params(sx.ctl, robot, prob, g) for g in plan]
+        s0 = initial_state(robot, plan[0])
+    params = jax.tree.map(lambda a: a[None], ro.stack(per_step))  # one "gait" (the schedule)
     out = f(params, jnp.asarray(s0.qpos)[None], jnp.asarray(s0.qvel)[None],
             ro.stack([ro.nominal(robot)]))  # fmt: skip
     ev = jax.tree.map(lambda a: np.asarray(a)[0, 0], out.events)

@@ -277,8 +277,10 @@ def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0,
     sx = ro.setup(robot, ControlConfig(phase=phase, placement_gain=placement_gain,
                                        placement_integral=placement_integral,
                                        placement_law=placement_law))  # fmt: skip
-    params = ro.stack([control_params(sx.ctl, robot, prob, g) for g in gaits])
-    starts = [initial_state(robot, g) for g in gaits]
+    with ro.on_host():  # per-gait eager work: on a GPU launches and compiles (see there)
+        per_gait = [control_params(sx.ctl, robot, prob, g) for g in gaits]
+        starts = [initial_state(robot, g) for g in gaits]
+    params = ro.stack(per_gait)
     qpos = jnp.asarray(np.stack([s.qpos for s in starts]))
     qvel = jnp.asarray(np.stack([s.qvel for s in starts]))
     return RolloutInputs(robot, prob, gaits, sx, params, qpos, qvel)
