@@ -3,7 +3,8 @@ optionally against IPOPT on the same NLPs in a pool of CPU processes.
 
     python benchmarks/bench_solve.py [--robot digit] [--steps 0.15 0.45 11]
         [--speeds 0.3 1.0 11] [--intervals 10] [--chunk 121] [--max-iter 500]
-        [--hessian-chunk 16] [--ipopt-procs 16] [--ipopt-points 16] [--ipopt-deadline S]
+        [--hessian-chunk 16] [--inertia curvature|inertia] [--ipopt-procs 16]
+        [--ipopt-points 16] [--ipopt-deadline S]
         [--ipopt-from-ours] [--progress K] [--compile-only] [--one-program]
         [--ipopt-only [--ipopt-resume] | --ipopt-ref REF.json]
         [--out benchmarks/results/solve-<robot>.json]
@@ -252,6 +253,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-iter", type=int, default=500)
     ap.add_argument("--tol", type=float, default=1e-8, help="optimality tolerance")
     ap.add_argument("--constr-viol-tol", type=float, default=1e-8)
+    ap.add_argument("--inertia", choices=["curvature", "inertia"], default="curvature",
+                    help="our solver's Newton-matrix test (IpmOptions.inertia)")  # fmt: skip
     ap.add_argument("--ipopt-procs", type=int, default=0)
     ap.add_argument("--ipopt-points", type=int, default=16)
     ap.add_argument(
@@ -308,7 +311,7 @@ def main(argv=None) -> int:
     pts, P = grid(args, prob)
     B = len(pts)
     opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
-                          constr_viol_tol=args.constr_viol_tol)  # fmt: skip
+                          constr_viol_tol=args.constr_viol_tol, inertia=args.inertia)  # fmt: skip
     settings = {"robot": robot.name, "intervals": args.intervals, "tol": args.tol,
                 "constr_viol_tol": args.constr_viol_tol, "max_iter": args.max_iter}  # fmt: skip
     out = Path(args.out or REPO / f"benchmarks/results/solve-{robot.name}-"
@@ -428,7 +431,7 @@ def main(argv=None) -> int:
     words = [s.status.word for s in sols]
     res = {
         "robot": robot.name, "points": B, "chunk": chunk, "nlp": prob.size_report(),
-        "settings": settings,
+        "settings": settings, "inertia": args.inertia,
         "device": str(dev.device_kind), "platform": dev.platform,
         "compile_s": t_compile, "lower_s": t_lower, "driver": driver, "compile_times": ct,
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,

@@ -182,6 +182,25 @@ def test_kkt_solve_matches_dense(prob, batch):
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
 
 
+def test_kkt_inertia_matches_dense(prob, batch):
+    """The negative eigenvalues counted by the factorisation (Schur pivots) are the dense
+    KKT matrix's, with the Hessian as it is (indefinite at a random y) and shifted."""
+    nlp = prob.nlp
+    rng = np.random.default_rng(5)
+    z = jnp.asarray(batch[0][0])
+    y = jnp.asarray(rng.normal(size=nlp.m) * 10.0)
+    blk = nlp.blocks_jit(z, y, 1.0, jnp.asarray(batch[1][0]), hessian=True)
+    dd = jnp.asarray(rng.uniform(1e-3, 1.0, nlp.m))
+    counts = []
+    for shift in (0.0, 1e4):
+        zd = jnp.asarray(rng.uniform(0.0, 1e-3, nlp.n) + shift)
+        want = int(np.sum(np.linalg.eigvalsh(kkt.dense(nlp, blk, zd, dd)) < 0))
+        assert int(kkt.factor(nlp, blk, zd, dd, inertia=True).neg) == want
+        assert int(kkt.factor(nlp, blk, zd, dd).neg) == -1  # not counted by default
+        counts.append(want)
+    assert counts[0] > nlp.m == counts[1]  # wrong inertia unshifted; the shift corrects it
+
+
 def _grid(prob, steps, speeds, max_iter):
     """A grid (steps x speeds) from the generic guess, ours in one batch -> (points, targets,
     guesses, our solutions, an IPOPT solver of the same NLP)."""

@@ -81,6 +81,14 @@ class IpmOptions:
     filter_size: int = 64
     kappa_sigma: float = 1e10
     polish: bool = True  # feasibility-only steps once optimal to tol (module docstring)
+    # the Newton matrix's acceptance: "curvature" (inertia-free, Chiang & Zavala: positive
+    # curvature along the step's tangential component) or "inertia" (IPOPT's: exactly m
+    # negative eigenvalues, counted by kkt.factor; dearer, the Schur pivots' eigenvalues)
+    inertia: str = "curvature"
+
+    def __post_init__(self):
+        if self.inertia not in ("curvature", "inertia"):
+            raise ValueError(f"IpmOptions.inertia: 'curvature' or 'inertia', got {self.inertia!r}")
 
 
 class Problem(NamedTuple):
@@ -295,7 +303,7 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
 
     def attempt(dw):
         zd = Sz + dw
-        fac = kkt.factor(nlp, blk, zd, D)
+        fac = kkt.factor(nlp, blk, zd, D, inertia=o.inertia == "inertia")
         # the step and its normal component in one solve (two right-hand sides: one copy of
         # the solve's code, its couplings rebuilt once), then the refinement's, in a loop
         u, un = jax.vmap(lambda r: kkt.solve(nlp, blk, fac, r))(jnp.stack([rhs, rhs_n]))
@@ -305,6 +313,8 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
         Jt = kkt.jac_vec(nlp, blk, t)
         curv = t @ (kkt.hess_vec(nlp, blk, t) + zd * t) + jnp.sum(Ss * Jt**2)
         good = curv >= o.curvature * (t @ t)
+        if o.inertia == "inertia":  # polish steps (no Hessian): the curvature test stays
+            good = jnp.where(polish, good, fac.neg == nlp.m)
         return u, good & jnp.all(jnp.isfinite(u))
 
     def cond(c):

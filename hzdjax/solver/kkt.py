@@ -40,6 +40,7 @@ class Factor(NamedTuple):
     fill: jnp.ndarray  # (K, nlink, nG) the fill of earlier eliminations in E_k's link rows
     G_lu: jnp.ndarray  # (nG, nG) LU of the final Schur complement
     G_piv: jnp.ndarray
+    neg: jnp.ndarray  # () the KKT matrix's negative eigenvalues (-1: not counted)
 
 
 # ---- flat <-> stage views -------------------------------------------------------------
@@ -156,11 +157,15 @@ def _solve_couplings(nlp: StageNLP, blk: StageBlocks, fill, k):
     return C, E.at[: nlp.nlink].add(fill)
 
 
-def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Factor:
+def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia: bool = False) -> Factor:
     """Assemble and factorise the KKT system stage by stage (each stage's blocks are built
     inside the elimination, so the assembled matrix never exists whole: only the factor).
     dz_diag (n,) = Sigma + dw is added to the primal diagonal, -dy_diag (m,) (= -D) to the
-    dual diagonal."""
+    dual diagonal. ``inertia``: also count the matrix's negative eigenvalues (``Factor.neg``)
+    as those of the symmetric Schur pivots S_k and of the final block (Haynsworth's inertia
+    additivity), by their eigenvalues: what IPOPT's inertia correction reads off MUMPS's
+    LDL^T; the KKT matrix has the right inertia when ``neg`` is m (no tolerance: with the
+    equality rows' small -delta_c a tolerance would drop their negative eigenvalues)."""
     K, nx, nl, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ncs
     dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
     dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
@@ -179,14 +184,20 @@ def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag) -> Factor:
         XC, XE = X[:, :nl], X[:, nl:]
         # the next pivot's link block and coupling; the final block
         carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE)
-        return carry, (lu, piv, fill_E)
+        return carry, (lu, piv, fill_E, _negatives(S) if inertia else jnp.asarray(0))
 
     dt = G0.dtype
     init = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt), G0)
     xs = (dxd, dyd, jnp.arange(K))
-    (_, _, G), (lu, piv, fill) = jax.lax.scan(body, init, xs)
+    (_, _, G), (lu, piv, fill, neg) = jax.lax.scan(body, init, xs)
     G_lu, G_piv = jsl.lu_factor(G)
-    return Factor(lu, piv, fill, G_lu, G_piv)
+    neg = neg.sum() + _negatives(G) if inertia else jnp.asarray(-1)
+    return Factor(lu, piv, fill, G_lu, G_piv, neg)
+
+
+def _negatives(S: jnp.ndarray) -> jnp.ndarray:
+    """Negative eigenvalues of the symmetric S (its symmetric part: rounding)."""
+    return jnp.sum(jnp.linalg.eigvalsh(0.5 * (S + S.T)) < 0)
 
 
 def solve(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray) -> jnp.ndarray:

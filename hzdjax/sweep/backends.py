@@ -30,6 +30,7 @@ class SolveOptions:
     batch: int | None = None  # jax: pad every chunk to this size (one compiled program)
     devices: object = None  # jax: None (one device), "all", N: the chunk split over devices
     polish: bool = True  # jax: IpmOptions.polish
+    inertia: str = "curvature"  # jax: IpmOptions.inertia
 
 
 def check_backend(backend: str, source=None) -> None:
@@ -103,11 +104,11 @@ def _jax_solver(problem, p_example, o: SolveOptions):
 
     return _cached(
         problem,
-        ("jax", o.tol, o.max_iter, o.devices, o.polish),
+        ("jax", o.tol, o.max_iter, o.devices, o.polish, o.inertia),
         lambda: IpmSolver(
             problem.nlp,
             jnp.asarray(p_example),
-            IpmOptions(tol=o.tol, max_iter=o.max_iter, polish=o.polish),
+            IpmOptions(tol=o.tol, max_iter=o.max_iter, polish=o.polish, inertia=o.inertia),
             devices=o.devices,
         ),
     )

@@ -141,6 +141,9 @@ class Solver(_Model):
     # default: the cost's (hzdjax.collocation.gait.OBJECTIVE_SCALE), written when resolved
     objective_scale: StrictFloat | None = Field(None, gt=0)
     polish: StrictBool = True  # jax: feasibility-only steps once optimal to tol (solver/ipm.py)
+    # jax: the Newton matrix's test, "curvature" (inertia-free) or "inertia" (IPOPT's: the
+    # KKT matrix's negative eigenvalues counted; dearer, closer to IPOPT's path)
+    inertia: Literal["curvature", "inertia"] = "curvature"
 
 
 class WarmStart(_Model):

@@ -483,6 +483,7 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
         s.plan.batch,
         devices=n_dev if n_dev > 1 else None,
         polish=s.cfg.solver.polish,
+        inertia=s.cfg.solver.inertia,
     )
     waits = n_proc > 1 and (rank == 0 or s.cfg.warm_start.mode == "continuation")
     _print_header(s, progress)
