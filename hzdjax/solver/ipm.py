@@ -9,7 +9,11 @@ reach the same local solutions from the same start:
   (:mod:`hzdjax.solver.kkt`: block-tridiagonal plus arrowhead, linear in the stages), with
   one step of iterative refinement;
 - inertia correction without inertia (Chiang & Zavala 2016): the step is accepted when the
-  Hessian has positive curvature along its tangential component, else dw grows;
+  Hessian has positive curvature along its tangential component, else dw grows; or
+  (``IpmOptions.inertia = "inertia"``) IPOPT's own test, exactly m negative eigenvalues of
+  the KKT matrix (counted by :func:`hzdjax.solver.kkt.factor`), which follows IPOPT's path
+  where the Hessian is indefinite (the curvature test accepts steps IPOPT regularises, and
+  the two may end in different local optima);
 - fraction-to-boundary rule, a filter line search on (infeasibility, barrier objective)
   with the switching condition and Armijo rule;
 - gradient-based scaling of the objective and the constraint rows at the start point,
