@@ -164,8 +164,8 @@ def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia: bool = Fa
     dual diagonal. ``inertia``: also count the matrix's negative eigenvalues (``Factor.neg``)
     as those of the symmetric Schur pivots S_k and of the final block (Haynsworth's inertia
     additivity), by their eigenvalues: what IPOPT's inertia correction reads off MUMPS's
-    LDL^T; the KKT matrix has the right inertia when ``neg`` is m (no tolerance: with the
-    equality rows' small -delta_c a tolerance would drop their negative eigenvalues)."""
+    LDL^T; the KKT matrix has the right inertia when ``neg`` is m (each block's count on a
+    congruent, equilibrated copy: :func:`_negatives`)."""
     K, nx, nl, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ncs
     dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
     dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
@@ -196,7 +196,16 @@ def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia: bool = Fa
 
 
 def _negatives(S: jnp.ndarray) -> jnp.ndarray:
-    """Negative eigenvalues of the symmetric S (its symmetric part: rounding)."""
+    """Negative eigenvalues of the symmetric S (its symmetric part), counted on the
+    congruent D S D, D = diag(1 / sqrt(row max |S_ij|)), which has the same inertia
+    (Sylvester's law) and entries of magnitude <= 1. Unscaled, the count was noise late in a
+    solve: a stage's pivot has more constraint rows than state columns (Digit: 220 and 192),
+    so some of its eigenvalues are the equality rows' -delta_c (1e-10), while the barrier's
+    Sigma grows like 1 / mu (|S| ~ 1e9 at mu 1e-9): eigvalsh's error eps |S| then exceeds
+    1e-10 and their signs flip at random (on 0.39 m at 0.44 m/s: a regularisation at every
+    one of the last 30 iterations, where IPOPT needs none)."""
+    d = 1.0 / jnp.sqrt(jnp.maximum(jnp.abs(S).max(1), 1e-300))
+    S = d[:, None] * S * d[None, :]
     return jnp.sum(jnp.linalg.eigvalsh(0.5 * (S + S.T)) < 0)
 
 
