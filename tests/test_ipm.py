@@ -59,6 +59,20 @@ def test_same_optimum_as_ipopt(ipm_solutions, ipopt_solutions):
         assert ours.iterations < 200
 
 
+def test_inertia_option_same_optimum_as_ipopt(prob, batch, ipopt_solutions):
+    """IPOPT's inertia test (IpmOptions.inertia = "inertia") instead of the curvature test:
+    the same optima, and the NaN point still isolated."""
+    solver = IpmSolver(prob.nlp, batch[1][0], IpmOptions(max_iter=200, inertia="inertia"))
+    sols = solver.solve_batch(*batch)
+    for ours, ref in zip(sols, ipopt_solutions, strict=False):
+        assert ours.status == Status.CONVERGED, ours.message
+        assert ours.max_violation <= FEAS_TOL
+        assert abs(ours.objective - ref.objective) <= OBJ_RTOL * abs(ref.objective)
+    assert sols[-1].status == Status.NON_FINITE
+    with pytest.raises(ValueError, match="inertia"):
+        IpmOptions(inertia="eigen")
+
+
 def test_ipopt_converges_at_our_primal_dual_point(batch, ipm_solutions, ipopt_ref):
     """IPOPT started at our solution with our multipliers (its warm start, y0) converges
     there at once: ours is optimal by the reference's own test, its multipliers IPOPT's."""

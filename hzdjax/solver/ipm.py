@@ -710,6 +710,14 @@ class IpmSolver:
         the compiled program."""
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
+        if o.inertia == "inertia" and jax.default_backend() == "cpu" and Z0.shape[0] > 1:
+            # jaxlib 0.10.2's CPU runtime deadlocks (every thread idle in a futex, the host
+            # waiting on the result) on batches of 2 and more of this variant, its eigvalsh
+            # beside the LUs in the loop (measured: batches of 3 and 6, every time); one
+            # point at a time it runs: the batch's states are those points' states
+            sts = [self.solve_states(Z0[i : i + 1], P[i : i + 1], o, progress, segment)
+                   for i in range(Z0.shape[0])]  # fmt: skip
+            return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *sts)
         if self.split:
             return self._solve_split(Z0, P, o, progress, segment)
         start, run = self._segment_fns(o)
