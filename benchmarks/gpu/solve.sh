@@ -21,10 +21,11 @@ fi
 # background during the first) ready
 # TOL (default 1e-4) for both solvers; REF: a reference of the same grid and tolerance from
 # bench_solve --ipopt-only (e.g. benchmarks/results/ipopt-ref-digit-11x11-tol1e-8.json, solved
-# on a CPU), to compare our 121 solutions with IPOPT's on every point
+# on a CPU), to compare our 121 solutions with IPOPT's on every point; INERTIA=inertia: our
+# solver with IPOPT's inertia test (IpmOptions.inertia), which follows IPOPT's path
 timeout "$(left)" python3 benchmarks/bench_solve.py --robot digit --tol "${TOL:-1e-4}" --max-iter 500 \
   --hessian-chunk 8 --repeat --ipopt-procs 16 --ipopt-points 16 --ipopt-deadline "${IPD:-230}" \
-  ${REF:+--ipopt-ref "$REF"} --ipopt-from-ours --out "$OUT/bench_solve.json" 2>&1 \
+  ${REF:+--ipopt-ref "$REF"} ${INERTIA:+--inertia "$INERTIA"} --ipopt-from-ours --out "$OUT/bench_solve.json" 2>&1 \
   | tee "$OUT/bench_solve.log" | tail -n 60
 wait
 [ -n "$ONE" ] && tail -n 3 "$OUT/compile-one-program.log"
