@@ -45,9 +45,8 @@ VARIANTS = ("pd", "wbc", "wbc-lean", "wbc-iter0", "wbc-iter0-noscale")
 
 
 def _qp_options(variant: str):
-    from hzdjax.solver.qp import QPOptions
+    from hzdjax.sim.wbc import QP_DEFAULT as base
 
-    base = QPOptions(max_iter=30, tol=1e-8)  # make_wbc's default
     return {
         "wbc": base,
         "wbc-lean": dataclasses.replace(base, refine=1, scaling_iters=2),

@@ -248,18 +248,16 @@ def torso_map(robot: Robot) -> np.ndarray:
     return _one_joint_per_axis(dbase[[5, 4]], stance, 2)  # roll, pitch
 
 
-_SITE_FNS: dict = {}  # (id(opt), site) -> (opt, jitted node positions of the site)
+_SITE_FNS: dict = {}  # hzdjax.memo.per_object: (model, site) -> jitted node positions
 
 
 def _site_fn(opt, site: int):
     """The site's positions at a gait's nodes, jitted once per (model, site): a fresh
     jit per gait traced and compiled the kinematics again each time."""
-    hit = _SITE_FNS.get((id(opt), site))
-    if hit is not None and hit[0] is opt:
-        return hit[1]
-    fn = jax.jit(jax.vmap(lambda q: hm.all_sites(opt, hm.forward_kinematics(opt, q)).pos[site]))
-    _SITE_FNS[(id(opt), site)] = (opt, fn)
-    return fn
+    from hzdjax.memo import per_object
+
+    pos = lambda q: hm.all_sites(opt, hm.forward_kinematics(opt, q)).pos[site]  # noqa: E731
+    return per_object(_SITE_FNS, (opt,), site, lambda: jax.jit(jax.vmap(pos)))
 
 
 def _base_rel_nodes(prob, gait) -> np.ndarray:
@@ -362,19 +360,16 @@ def _output_order(robot, prob) -> np.ndarray:
     return np.array([out.index(int(opt.jnt_qposadr[opt.joint_id(j)])) for j in robot.actuators])
 
 
-_GAINS: dict = {}  # (id(ctl), id(robot)) -> (ctl, robot, (kp, kd)): the same for every gait
+_GAINS: dict = {}  # hzdjax.memo.per_object: (controller, robot) -> (kp, kd), for every gait
 
 
 def _gains(ctl: Controller, robot: Robot):
     """kp = I omega^2, kd = 2 zeta omega I per sim actuator, I from the opt mass matrix at
     the nominal pose (held joints: the sim model's own diagonal at the nominal pose);
     computed once per (controller, robot)."""
-    hit = _GAINS.get((id(ctl), id(robot)))
-    if hit is not None and hit[0] is ctl and hit[1] is robot:
-        return hit[2]
-    kpkd = _gains_of(ctl, robot)
-    _GAINS[(id(ctl), id(robot))] = (ctl, robot, kpkd)
-    return kpkd
+    from hzdjax.memo import per_object
+
+    return per_object(_GAINS, (ctl, robot), None, lambda: _gains_of(ctl, robot))
 
 
 def _gains_of(ctl: Controller, robot: Robot):

@@ -82,7 +82,7 @@ def _close_loops_velocity(robot: Robot, q: jnp.ndarray, v: jnp.ndarray) -> jnp.n
     return v.at[idx].add(-dv)
 
 
-_START_FNS: dict = {}  # id(robot) -> (robot, jitted opt start -> sim state)
+_START_FNS: dict = {}  # hzdjax.memo.per_object: the jitted opt start -> sim state per robot
 
 
 def _start_fn(robot: Robot):
@@ -90,9 +90,7 @@ def _start_fn(robot: Robot):
     node -> (loop residual before projection, sim qpos, sim qvel). Jitted once instead of
     run eagerly: eager, the loop projection's fori_loop and the kinematics are a few
     thousand dispatches and a dozen compiles per gait (2.2 s a gait on a 2-core CPU)."""
-    hit = _START_FNS.get(id(robot))
-    if hit is not None and hit[0] is robot:
-        return hit[1]
+    from hzdjax.memo import per_object
 
     def start(q0, v0):
         res = jnp.zeros((), q0.dtype)
@@ -105,9 +103,7 @@ def _start_fn(robot: Robot):
         qpos, qvel = robot.to_sim(q0, v0)
         return res, qpos, qvel
 
-    fn = jax.jit(start)
-    _START_FNS[id(robot)] = (robot, fn)
-    return fn
+    return per_object(_START_FNS, (robot,), None, lambda: jax.jit(start))
 
 
 def initial_state(robot: Robot, gait, penetration: float = 0.0) -> InitialState:

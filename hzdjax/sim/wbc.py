@@ -240,6 +240,9 @@ def _quat_dofs(m: mujoco.MjModel) -> np.ndarray:
     return (jt == int(mujoco.mjtJoint.mjJNT_BALL)) | rot_free
 
 
+QP_DEFAULT = QPOptions(max_iter=30, tol=1e-8)  # make_wbc's QP settings
+
+
 def make_wbc(robot: Robot, config: WbcConfig | None = None,
              qp: QPOptions | None = None) -> Wbc:  # fmt: skip
     """The controller's static structure for ``robot`` (Digit: robot.yaml's flat feet).
@@ -254,7 +257,7 @@ def make_wbc(robot: Robot, config: WbcConfig | None = None,
     sites = tuple(int(m.site(robot.contacts[s].site).id) for s in ("left", "right"))
     return Wbc(
         robot=robot, sim=ro.setup(robot), config=config,
-        qp=qp or QPOptions(max_iter=30, tol=1e-8), act_dof=m.jnt_dofadr[jnt].copy(),
+        qp=qp or QP_DEFAULT, act_dof=m.jnt_dofadr[jnt].copy(),
         act_qadr=m.jnt_qposadr[jnt].copy(), gear=gear,
         tau_max=np.abs(gear) * np.maximum(np.abs(lo), np.abs(hi)), ctrl_lo=lo, ctrl_hi=hi,
         foot_body=tuple(int(m.site_bodyid[s]) for s in sites), foot_site=sites,

@@ -19,7 +19,7 @@ from hzdjax.errors import ConfigError, HzdError
 from hzdjax.solver.results import Solution, Status
 
 BACKENDS = ("jax", "ipopt")
-_SOLVERS: dict = {}  # (id(problem), backend, options) -> (problem, solver)
+_SOLVERS: dict = {}  # (id(problem), (backend, options)) -> ((problem,), solver)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,10 +93,9 @@ def compile_ahead(problem, P, backend: str, options: SolveOptions):
 
 
 def _cached(problem, key, build):
-    k = (id(problem), *key)
-    if k not in _SOLVERS:
-        _SOLVERS[k] = (problem, build())  # the problem is kept alive so its id stays unique
-    return _SOLVERS[k][1]
+    from hzdjax.memo import per_object
+
+    return per_object(_SOLVERS, (problem,), key, build)
 
 
 def _jax_solver(problem, p_example, o: SolveOptions):
