@@ -274,6 +274,33 @@ def test_push_fells_it(batch):
     assert mt.failure_reason(m, NOMINAL, N_STEPS) == ""
 
 
+def test_fallen_robot_is_held_still(batch):
+    """Past the fall (torso below half its start height or tilted 60 deg) the pushed robot's
+    state stops changing while the clock runs on, no touchdown is counted after it, and the
+    metrics' fall came first; the walking rollouts are never held."""
+    out, m = batch
+    log = jax.tree.map(lambda a: np.asarray(a)[0, PUSH], out.log)
+    h0 = log.torso_pos[0, 2]
+    down = (log.torso_pos[:, 2] < ro.HALT_HEIGHT_FRACTION * h0) | (
+        np.asarray(mt.tilt(log.torso_quat)) > ro.HALT_TILT
+    )
+    assert down.any(), "the push did not take the robot past the halt criteria"
+    i = int(np.argmax(down))
+    assert log.t[i] > m.fall_time[PUSH]
+    assert down[i:].all()
+    np.testing.assert_array_equal(
+        log.qpos[i + 1 :], np.broadcast_to(log.qpos[i + 1], log.qpos[i + 1 :].shape)
+    )
+    np.testing.assert_array_equal(
+        log.qvel[i + 1 :], np.broadcast_to(log.qvel[i + 1], log.qvel[i + 1 :].shape)
+    )
+    assert np.all(np.diff(log.t[i:]) > 0)
+    assert np.all(log.steps[i + 1 :] == log.steps[i + 1])
+    for k in (NOMINAL, HEAVY, LIGHT, SLIPPERY, NOISY):
+        lk = jax.tree.map(lambda a, k=k: np.asarray(a)[0, k], out.log)
+        assert np.all(lk.torso_pos[:, 2] > ro.HALT_HEIGHT_FRACTION * lk.torso_pos[0, 2]), k
+
+
 @pytest.mark.parametrize("fallback", [1.0, 1.5])
 def test_time_phase_touchdown_logic(fivelink, five_gait, start, fallback):
     """The time phase (tau = (t - t_td) / T) on MuJoCo C (sparing an MJX compilation).

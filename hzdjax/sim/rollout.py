@@ -42,8 +42,17 @@ from hzdjax.sim.control import (
     make_controller,
 )
 from hzdjax.sim.initial import foot_geoms
+from hzdjax.sim.metrics import tilt
 
 MAX_EVENTS = 64  # touchdowns recorded per rollout (later ones are counted, not stored)
+# A robot well past a fall is held still (``halt``): torso origin below this fraction of its
+# start height, or the torso tilted more than HALT_TILT. Both lie beyond the metrics' fall
+# criteria (hzdjax.sim.metrics.MetricsConfig: 0.7 and 45 deg), which therefore fire first;
+# what follows a fall does not count. Held, a robot's state stops changing (its clock runs
+# on): a fallen robot's chaotic contacts and hard QPs would otherwise set the iteration
+# counts of every while loop of the batch (the solver's, the line search's, the QP's).
+HALT_HEIGHT_FRACTION = 0.5
+HALT_TILT = np.pi / 3
 _BATCHED_FIELDS = ("body_mass", "body_inertia", "geom_friction", "pair_friction")
 
 
@@ -334,9 +343,16 @@ def _start_one(sx: SimSetup, m: mjx.Model, qpos0, qvel0, pert: Perturbation):
     return d, cs, ev
 
 
+def halted(ob: Observed, height0):
+    """True once a robot is well past a fall (HALT_HEIGHT_FRACTION, HALT_TILT); ``height0``:
+    its torso's start height."""
+    return (ob.torso_pos[2] < HALT_HEIGHT_FRACTION * height0) | (tilt(ob.torso_quat) > HALT_TILT)
+
+
 def _advance_one(sx: SimSetup, m: mjx.Model, params: ControlParams, pert: Perturbation, carry,
-                 n_log: int, log_every: int, scheduled: bool, step):  # fmt: skip
-    """n_log * log_every physics steps from ``carry``: (carry, Log of n_log samples)."""
+                 n_log: int, log_every: int, scheduled: bool, step, halt: bool = True):  # fmt: skip
+    """n_log * log_every physics steps from ``carry``: (carry, Log of n_log samples);
+    ``halt``: a robot past a fall is held still (:func:`halted`)."""
     step = pd_step(sx) if step is None else step
     nbody = sx.robot.sim_mj.nbody
     d, cs, ev = carry
@@ -345,8 +361,19 @@ def _advance_one(sx: SimSetup, m: mjx.Model, params: ControlParams, pert: Pertur
         d, cs, ev, smp = carry
         ob = sense_mjx(sx, d)
         pr = step_params(params, cs.steps) if scheduled else params
-        d, cs, info = step(m, d, pr, cs, ob, push_wrench(sx, pert, d.time, nbody))
-        ev = _record(ev, cs.steps, info.touchdown, ob, cs.stance)
+        d_new, cs_new, info = step(m, d, pr, cs, ob, push_wrench(sx, pert, d.time, nbody))
+        touchdown = info.touchdown
+        if halt:  # held still past a fall (see HALT_HEIGHT_FRACTION); the clock runs on
+            down = halted(ob, ev.torso_pos[0, 2])
+            keep = lambda old, new: jnp.where(down, old, new)
+            # the solver's warm start from this very state: the next (identical) step
+            # converges at once
+            d_new = jax.tree.map(keep, d, d_new).replace(time=d_new.time,
+                                                         qacc_warmstart=d_new.qacc_warmstart)  # fmt: skip
+            cs_new = jax.tree.map(keep, cs, cs_new)
+            touchdown = touchdown & ~down
+        d, cs = d_new, cs_new
+        ev = _record(ev, cs.steps, touchdown, ob, cs.stance)
         new = _sample(sx, ob, info, cs)
         smp = jax.tree.map(lambda a, b: jnp.where(i == 0, a, b), new, smp)
         return (d, cs, ev, smp), None
@@ -365,14 +392,14 @@ def _advance_one(sx: SimSetup, m: mjx.Model, params: ControlParams, pert: Pertur
 
 def rollout_mjx_one(sx: SimSetup, m: mjx.Model, params: ControlParams, qpos0, qvel0,
                     pert: Perturbation, n_log: int, log_every: int,
-                    scheduled: bool = False, step=None) -> Rollout:  # fmt: skip
+                    scheduled: bool = False, step=None, halt: bool = True) -> Rollout:  # fmt: skip
     """One MJX rollout of n_log * log_every physics steps (jit/vmap-able). ``scheduled``:
     params carry a leading step axis and step k (counted in touchdowns) uses params[k].
     ``step``: the controller and physics step (default :func:`pd_step`; the whole-body QP:
-    :func:`hzdjax.sim.wbc_walk.make_walk_step`)."""
+    :func:`hzdjax.sim.wbc_walk.make_walk_step`). ``halt``: see :func:`halted`."""
     carry = _start_one(sx, m, qpos0, qvel0, pert)
     (_, cs, ev), log = _advance_one(sx, m, params, pert, carry, n_log, log_every, scheduled,
-                                    step)  # fmt: skip
+                                    step, halt)  # fmt: skip
     return Rollout(log=log, events=ev, steps=cs.steps)
 
 
@@ -388,7 +415,7 @@ class BatchRollout:
     and can stop at a deadline. See :func:`make_rollout`."""
 
     def __init__(self, sx: SimSetup, n_log: int, log_every: int, segments: int,
-                 scheduled: bool, step):  # fmt: skip
+                 scheduled: bool, step, halt: bool = True):  # fmt: skip
         self.sx, self.log_every, self.segments = sx, log_every, segments
         self.blocks = -(-n_log // segments)  # log samples per segment
         self.n_log = self.blocks * segments  # the duration rounded up to whole segments
@@ -403,7 +430,7 @@ class BatchRollout:
         def advance(params, perts, carry):
             models, axes = batched_model(sx, perts)
             one = lambda m, pr, pe, c: _advance_one(sx, m, pr, pe, c, self.blocks, log_every,
-                                                    scheduled, step)  # fmt: skip
+                                                    scheduled, step, halt)  # fmt: skip
             over_perts = jax.vmap(one, in_axes=(axes, None, 0, 0))
             return jax.vmap(over_perts, in_axes=(None, 0, None, 0))(models, params, perts, carry)
 
@@ -444,13 +471,15 @@ class BatchRollout:
 
 
 def make_rollout(sx: SimSetup, duration: float, log_dt: float = 0.01, scheduled: bool = False,
-                 step=None, segment: float | None = None) -> BatchRollout:  # fmt: skip
+                 step=None, segment: float | None = None,
+                 halt: bool = True) -> BatchRollout:  # fmt: skip
     """A batched rollout f(params, qpos0, qvel0, perts) -> Rollout with arrays
     (n_gaits, n_perts, ...): params/qpos0/qvel0 batched over gaits (axis 0), perturbations
     (batched Perturbation) shared by every gait. ``scheduled``: each gait's params carry a
     step axis after the gait axis (a schedule of gaits, see :func:`step_params`). ``step``:
     see :func:`rollout_mjx_one`. ``segment`` (s): run as jitted calls of about this much
-    simulated time each (the duration then rounded up to whole segments); default one call."""
+    simulated time each (the duration then rounded up to whole segments); default one call.
+    ``halt``: a robot past a fall is held still (:func:`halted`; False: simulated on)."""
     log_every = max(1, round(log_dt / sx.timestep))
     n_log = int(np.ceil(duration / (log_every * sx.timestep)))
     segments = 1
@@ -458,16 +487,17 @@ def make_rollout(sx: SimSetup, duration: float, log_dt: float = 0.01, scheduled:
         if not segment > 0:
             raise ValueError(f"make_rollout: segment must be > 0 s, got {segment!r}")
         segments = max(1, int(np.ceil(duration / segment)))
-    return BatchRollout(sx, n_log, log_every, min(segments, n_log), scheduled, step)
+    return BatchRollout(sx, n_log, log_every, min(segments, n_log), scheduled, step, halt)
 
 
 # ---- MuJoCo C -----------------------------------------------------------------------------
 
 
 def rollout_c(sx: SimSetup, params: ControlParams, qpos0, qvel0, pert: Perturbation,
-              duration: float, log_dt: float = 0.01) -> Rollout:  # fmt: skip
+              duration: float, log_dt: float = 0.01, halt: bool = True) -> Rollout:  # fmt: skip
     """The same closed loop on MuJoCo C: mj_step in a Python loop, the same controller
-    (jitted once per SimSetup), one Perturbation; numpy logs of the same layout."""
+    (jitted once per SimSetup), one Perturbation; numpy logs of the same layout; ``halt``
+    as in MJX (:func:`halted`: held still, no physics step)."""
     log_every = max(1, round(log_dt / sx.timestep))
     n_log = int(np.ceil(duration / (log_every * sx.timestep)))
     m = apply_model(sx.robot.sim_mj, sx, pert)
@@ -478,16 +508,23 @@ def rollout_c(sx: SimSetup, params: ControlParams, qpos0, qvel0, pert: Perturbat
     cs = initial_control_state(x0=float(d.qpos[0]))
     ob = sense_c(sx, m, d)
     ev = _record(_empty_events(jnp.float64), 0, jnp.asarray(True), ob, cs.stance)
+    height0 = float(ob.torso_pos[2])
     samples = []
     t_on, t_off = float(pert.push_start), float(pert.push_start + pert.push_duration)
     push = np.asarray(pert.push)
     for k in range(n_log * log_every):
         ob = sense_c(sx, m, d)
-        cs, ctrl, info = ctl_fn(params, cs, ob.sensed)
-        if bool(info.touchdown):
-            ev = _record(ev, cs.steps, jnp.asarray(True), ob, cs.stance)
+        down = halt and bool(halted(ob, height0))
+        cs_new, ctrl, info = ctl_fn(params, cs, ob.sensed)
+        if not down:
+            cs = cs_new
+            if bool(info.touchdown):
+                ev = _record(ev, cs.steps, jnp.asarray(True), ob, cs.stance)
         if k % log_every == 0:
             samples.append(_sample(sx, ob, info, cs))
+        if down:  # held still; the clock runs on
+            d.time += m.opt.timestep
+            continue
         d.ctrl[:] = np.asarray(ctrl)
         d.xfrc_applied[sx.torso_body, :3] = push if t_on <= d.time < t_off else 0.0
         mujoco.mj_step(m, d)
