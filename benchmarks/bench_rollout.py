@@ -26,7 +26,8 @@ The MJX rollouts' metrics (steps walked before a fall, speed error; hzdjax.sim.m
 the pass rate: a gait passes when it walks ``--steps`` steps with mean speed within 10 % of
 its target. Failures are listed with their reason (fell: when and after how many steps;
 slow / fast). By default the converged gaits are rolled out; ``--all`` takes every gait
-(throughput only means something for the gaits that walk: a fallen robot is cheap to step).
+(throughput only means something for the gaits that walk: a fallen robot is cheap to step;
+MJX holds one still, hzdjax.sim.rollout.halted, while the C workers step it on).
 """
 
 from __future__ import annotations

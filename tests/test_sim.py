@@ -274,19 +274,17 @@ def test_push_fells_it(batch):
     assert mt.failure_reason(m, NOMINAL, N_STEPS) == ""
 
 
-def test_fallen_robot_is_held_still(batch):
-    """Past the fall (torso below half its start height or tilted 60 deg) the pushed robot's
-    state stops changing while the clock runs on, no touchdown is counted after it, and the
-    metrics' fall came first; the walking rollouts are never held."""
-    out, m = batch
-    log = jax.tree.map(lambda a: np.asarray(a)[0, PUSH], out.log)
+def _held_from(log):
+    """The first sample past the halt criteria (asserting that the state is held from there
+    on, the clock running, and that the metrics' fall criteria fired first)."""
     h0 = log.torso_pos[0, 2]
     down = (log.torso_pos[:, 2] < ro.HALT_HEIGHT_FRACTION * h0) | (
         np.asarray(mt.tilt(log.torso_quat)) > ro.HALT_TILT
     )
     assert down.any(), "the push did not take the robot past the halt criteria"
     i = int(np.argmax(down))
-    assert log.t[i] > m.fall_time[PUSH]
+    fell = np.asarray(mt.fall_flags(jax.tree.map(jnp.asarray, log), h0))
+    assert fell.any() and np.argmax(fell) < i
     assert down[i:].all()
     np.testing.assert_array_equal(
         log.qpos[i + 1 :], np.broadcast_to(log.qpos[i + 1], log.qpos[i + 1 :].shape)
@@ -296,6 +294,22 @@ def test_fallen_robot_is_held_still(batch):
     )
     assert np.all(np.diff(log.t[i:]) > 0)
     assert np.all(log.steps[i + 1 :] == log.steps[i + 1])
+    return i
+
+
+def test_fallen_robot_is_held_still(batch, fivelink, sx_state, params_state, start):
+    """Past the fall (torso below half its start height or tilted 60 deg) the pushed robot's
+    state stops changing while the clock runs on, no touchdown is counted after it, and the
+    metrics' fall came first, in MJX and on MuJoCo C alike; the walking rollouts are never
+    held; without ``halt`` the fallen robot moves on."""
+    out, m = batch
+    i = _held_from(jax.tree.map(lambda a: np.asarray(a)[0, PUSH], out.log))
+    assert out.log.t[0, PUSH, i] > m.fall_time[PUSH]
+    pert = jax.tree.map(lambda a: a[PUSH], _perturbations(fivelink))
+    run_c = lambda halt: ro.rollout_c(sx_state, params_state, start.qpos, start.qvel, pert,
+                                      DURATION, halt=halt).log  # fmt: skip
+    i = _held_from(run_c(True))
+    assert np.ptp(run_c(False).qpos[i + 1 :], axis=0).max() > 1e-3
     for k in (NOMINAL, HEAVY, LIGHT, SLIPPERY, NOISY):
         lk = jax.tree.map(lambda a, k=k: np.asarray(a)[0, k], out.log)
         assert np.all(lk.torso_pos[:, 2] > ro.HALT_HEIGHT_FRACTION * lk.torso_pos[0, 2]), k

@@ -1,6 +1,7 @@
 """Closed-loop rollouts of the sim model: batched MJX (vmap over gaits x perturbations of a
 lax.scan of mjx.step, the controller at every physics step) and the same loop on MuJoCo C
-(mj_step in Python, the same jitted controller) for parity checks.
+(mj_step in Python, the same jitted controller) for parity checks. Both hold a robot still
+once it is well past a fall (:func:`halted`).
 
 Logs are subsampled: one sample every ``log_every`` physics steps, taken at the start of
 that physics step (the state the controller saw and what it sent). As in MuJoCo, after a
@@ -42,7 +43,6 @@ from hzdjax.sim.control import (
     make_controller,
 )
 from hzdjax.sim.initial import foot_geoms
-from hzdjax.sim.metrics import tilt
 
 MAX_EVENTS = 64  # touchdowns recorded per rollout (later ones are counted, not stored)
 # A robot well past a fall is held still (``halt``): torso origin below this fraction of its
@@ -345,8 +345,11 @@ def _start_one(sx: SimSetup, m: mjx.Model, qpos0, qvel0, pert: Perturbation):
 
 def halted(ob: Observed, height0):
     """True once a robot is well past a fall (HALT_HEIGHT_FRACTION, HALT_TILT); ``height0``:
-    its torso's start height."""
-    return (ob.torso_pos[2] < HALT_HEIGHT_FRACTION * height0) | (tilt(ob.torso_quat) > HALT_TILT)
+    its torso's start height. Arithmetic only (numpy or jnp alike: MuJoCo C's loop calls it
+    at every physics step); the tilt as in :func:`hzdjax.sim.metrics.tilt`, by its cosine."""
+    q = ob.torso_quat
+    cos_tilt = 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)  # the torso's R[2, 2]
+    return (ob.torso_pos[2] < HALT_HEIGHT_FRACTION * height0) | (cos_tilt < np.cos(HALT_TILT))
 
 
 def _advance_one(sx: SimSetup, m: mjx.Model, params: ControlParams, pert: Perturbation, carry,
@@ -366,10 +369,10 @@ def _advance_one(sx: SimSetup, m: mjx.Model, params: ControlParams, pert: Pertur
         if halt:  # held still past a fall (see HALT_HEIGHT_FRACTION); the clock runs on
             down = halted(ob, ev.torso_pos[0, 2])
             keep = lambda old, new: jnp.where(down, old, new)
-            # the solver's warm start from this very state: the next (identical) step
+            # the solver warm-started from this very state: the next (identical) step
             # converges at once
-            d_new = jax.tree.map(keep, d, d_new).replace(time=d_new.time,
-                                                         qacc_warmstart=d_new.qacc_warmstart)  # fmt: skip
+            held = jax.tree.map(keep, d, d_new)
+            d_new = held.replace(time=d_new.time, qacc_warmstart=d_new.qacc_warmstart)
             cs_new = jax.tree.map(keep, cs, cs_new)
             touchdown = touchdown & ~down
         d, cs = d_new, cs_new
@@ -514,7 +517,7 @@ def rollout_c(sx: SimSetup, params: ControlParams, qpos0, qvel0, pert: Perturbat
     push = np.asarray(pert.push)
     for k in range(n_log * log_every):
         ob = sense_c(sx, m, d)
-        down = halt and bool(halted(ob, height0))
+        down = halt and bool(halted(ob, height0))  # numpy: no dispatch
         cs_new, ctrl, info = ctl_fn(params, cs, ob.sensed)
         if not down:
             cs = cs_new
