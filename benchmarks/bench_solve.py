@@ -418,8 +418,9 @@ def main(argv=None) -> int:
     sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress, segment=args.progress)
     t_first = time.perf_counter() - t2
     t_end_to_end = time.perf_counter() - t0
-    tail_first = solver.last_tail
-    print(f"first solve {t_first:.1f} s (tail compaction: {tail_first})", flush=True)
+    tail_first, tail_programs = solver.last_tail, solver.last_tail_programs
+    print(f"first solve {t_first:.1f} s (tail compaction: {tail_first}; the tail's programs "
+          f"at the end: {tail_programs})", flush=True)  # fmt: skip
     if args.repeat:
         t2 = time.perf_counter()
         sols = solver.solve_batch(Z0, P, chunk=chunk)
@@ -440,6 +441,7 @@ def main(argv=None) -> int:
         "wall_end_to_end_s": t_end_to_end,  # guesses, compilation and the first solve
         "tail_batch": solver.tail_size(chunk), "tail_first_call": tail_first,
         "tail_last_call": solver.last_tail,  # (iteration, points) of the compaction, if any
+        "tail_programs_first_call": tail_programs,  # ready / compiling / failed: ... / None
         "gaits_per_s": B / t_solve,
         "status_counts": {w: words.count(w) for w in sorted(set(words))},
         "iterations": [s.iterations for s in sols],

@@ -142,6 +142,7 @@ def test_tail_compaction_same_iterates(prob, batch, ipm_solutions):
     st = tail.solve_states(*batch)
     it, k = tail.last_tail
     assert k == 2 and 0 < it < max(s.iterations for s in sols)
+    assert tail.last_tail_programs == "ready"
     for b, ref in enumerate(tail.solutions(st)):
         assert ref.status == sols[b].status and ref.iterations == sols[b].iterations
         np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)

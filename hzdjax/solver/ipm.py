@@ -553,6 +553,17 @@ class _Pre(tuple):
         return tuple(f(st, P) for f in self)
 
 
+def _future_state(fut):
+    """A background compilation's state, for the record: None (none), "ready", "compiling"
+    or "failed: <error>"."""
+    if fut is None:
+        return None
+    if not fut.done():
+        return "compiling"
+    e = fut.exception()
+    return "ready" if e is None else f"failed: {type(e).__name__}: {e}"
+
+
 def _max_steps(o: IpmOptions) -> int:
     """A step bound that never binds: every point stops by ``max_iter`` + 1 iterations."""
     return o.max_iter + 2
@@ -615,6 +626,9 @@ class IpmSolver:
         self.tail = tail
         self._fns = {}
         self.last_tail = None  # (iteration, points) of the last solve's compaction, if any
+        # the tail batch's programs at the end of the last solve: None (no tail), "ready",
+        # "compiling" (not ready in time: no compaction) or "failed: <error>"
+        self.last_tail_programs = None
 
     @property
     def n_devices(self) -> int:
@@ -757,12 +771,13 @@ class IpmSolver:
             if not run.size:
                 break
             if (full is None and small is not None and run.size <= T and small.done()
-                    and not small.exception()):  # fmt: skip
+                    and small.exception() is None):  # fmt: skip
                 # the tail: the running points, padded with copies of the first, go on alone
                 _, pre, stp = small.result()[0]
                 full, k, self.last_tail = st, run.size, (it, run.size)
                 idx = jnp.asarray(np.concatenate([run, np.repeat(run[:1], T - run.size)]))
                 st, P = jax.tree_util.tree_map(lambda a, i=idx: a[i], st), P[idx]
+        self.last_tail_programs = _future_state(small)
         return whole(st)
 
     def tail_size(self, B: int) -> int:
