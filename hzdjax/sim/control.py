@@ -53,6 +53,7 @@ import numpy as np
 import hzdjax.hzd.curves as bz
 from hzdjax import model as hm
 from hzdjax.errors import ConfigError
+from hzdjax.memo import per_object
 from hzdjax.robot import Robot
 
 LEFT, RIGHT = 0, 1
@@ -254,8 +255,6 @@ _SITE_FNS: dict = {}  # hzdjax.memo.per_object: (model, site) -> jitted node pos
 def _site_fn(opt, site: int):
     """The site's positions at a gait's nodes, jitted once per (model, site): a fresh
     jit per gait traced and compiled the kinematics again each time."""
-    from hzdjax.memo import per_object
-
     pos = lambda q: hm.all_sites(opt, hm.forward_kinematics(opt, q)).pos[site]  # noqa: E731
     return per_object(_SITE_FNS, (opt,), site, lambda: jax.jit(jax.vmap(pos)))
 
@@ -367,8 +366,6 @@ def _gains(ctl: Controller, robot: Robot):
     """kp = I omega^2, kd = 2 zeta omega I per sim actuator, I from the opt mass matrix at
     the nominal pose (held joints: the sim model's own diagonal at the nominal pose);
     computed once per (controller, robot)."""
-    from hzdjax.memo import per_object
-
     return per_object(_GAINS, (ctl, robot), None, lambda: _gains_of(ctl, robot))
 
 

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from hzdjax.memo import per_object
 from hzdjax.robot import Robot, project_loops
 
 DIST_MAX = 1.0  # m, search range of mj_geomDistance
@@ -90,7 +91,6 @@ def _start_fn(robot: Robot):
     node -> (loop residual before projection, sim qpos, sim qvel). Jitted once instead of
     run eagerly: eager, the loop projection's fori_loop and the kinematics are a few
     thousand dispatches and a dozen compiles per gait (2.2 s a gait on a 2-core CPU)."""
-    from hzdjax.memo import per_object
 
     def start(q0, v0):
         res = jnp.zeros((), q0.dtype)

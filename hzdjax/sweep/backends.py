@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hzdjax.errors import ConfigError, HzdError
+from hzdjax.memo import per_object
 from hzdjax.solver.results import Solution, Status
 
 BACKENDS = ("jax", "ipopt")
@@ -93,8 +94,6 @@ def compile_ahead(problem, P, backend: str, options: SolveOptions):
 
 
 def _cached(problem, key, build):
-    from hzdjax.memo import per_object
-
     return per_object(_SOLVERS, (problem,), key, build)
 
 
