@@ -23,6 +23,10 @@ JAC_TOL = 1e-12  # MJX and MuJoCo C evaluate the same float64 formulas (measured
 # O(1e3) (N, Nm), so absolute residuals stay below ~1e-5 (measured over 10 s of standing: eq
 # 5e-13, dual 3e-9, compl 1e-7)
 QP_ABS_TOL = 1e-5
+# MJX's WBC rollout against MuJoCo C's loop with the same QP over most of a step (rad, m;
+# qvel 100x that): the QP is solved to its tolerance, and the physics' constraint solver to
+# its own, so the two drift apart a little (qpos: 3.0e-6 on the loop and spring joints)
+WBC_PARITY_TOL = 1e-5
 DURATION = 0.3  # s of MJX standing (300 WBC steps at 1 kHz)
 MAX_TORSO_ERROR = np.radians(1.0)
 PUSH = [0.0, 30.0, 0.0]  # N lateral for 0.1 s from 0.1 s: the second rollout of the batch
@@ -365,6 +369,35 @@ def test_wbc_walks_two_steps(digit, wbc, digit_gait):
     assert 0.8 * g.T < t_ev[1] < 1.2 * g.T and 1.7 * g.T < t_ev[2] < 2.3 * g.T
     assert not bool(mt.fall_flags(jax.tree.map(jnp.asarray, log), log.torso_pos[0, 2]).any())
     assert np.degrees(mt.tilt(log.torso_quat)).max() < np.degrees(np.abs(g.q[:, 4]).max()) + 3
+
+
+@pytest.mark.slow
+def test_wbc_mujoco_c_matches_mjx(digit, wbc, digit_gait):
+    """The walking QP on MuJoCo C (make_walk_controller: it computes its own model
+    quantities from the sensed qpos and qvel) and as MJX's rollout step (it shares the
+    physics step's) follow the same trajectory over the first step (time phase)."""
+    from hzdjax.sim.control import ControlConfig, control_params
+    from hzdjax.sim.initial import initial_state
+    from hzdjax.sim.wbc_walk import make_walk_controller, make_walk_step
+
+    prob, g = digit_gait
+    sx = ro.setup(digit, ControlConfig(phase="time"))
+    p = control_params(sx.ctl, digit, prob, g)
+    st = initial_state(digit, g)
+    dur = 0.8 * float(g.T)  # before the first touchdown
+    f = ro.make_rollout(sx, dur, step=make_walk_step(wbc, sx.ctl))
+    out = f(ro.stack([p]), jnp.asarray(st.qpos)[None], jnp.asarray(st.qvel)[None],
+            ro.stack([ro.nominal(digit)]))  # fmt: skip
+    ctl_c = jax.jit(make_walk_controller(wbc, sx.ctl))
+    c = ro.rollout_c(sx, p, st.qpos, st.qvel, ro.nominal(digit), dur, ctl_fn=ctl_c)
+    n = len(c.log.t)
+    log = jax.tree.map(lambda a: np.asarray(a)[0, 0, :n], out.log)
+    np.testing.assert_allclose(log.t, c.log.t, atol=1e-12)
+    np.testing.assert_allclose(log.tau, c.log.tau, atol=1e-12)
+    dq = np.abs(log.qpos - c.log.qpos).max()
+    dv = np.abs(log.qvel - c.log.qvel).max()
+    assert dq < WBC_PARITY_TOL and dv < WBC_PARITY_TOL * 1e2, (dq, dv)
+    assert np.ptp(log.qpos[:, 0]) > 0.05  # it walked (m)
 
 
 def test_walking_xy_task_reference(digit):

@@ -497,17 +497,21 @@ def make_rollout(sx: SimSetup, duration: float, log_dt: float = 0.01, scheduled:
 
 
 def rollout_c(sx: SimSetup, params: ControlParams, qpos0, qvel0, pert: Perturbation,
-              duration: float, log_dt: float = 0.01, halt: bool = True) -> Rollout:  # fmt: skip
+              duration: float, log_dt: float = 0.01, halt: bool = True,
+              ctl_fn=None) -> Rollout:  # fmt: skip
     """The same closed loop on MuJoCo C: mj_step in a Python loop, the same controller
     (jitted once per SimSetup), one Perturbation; numpy logs of the same layout; ``halt``
-    as in MJX (:func:`halted`: held still, no physics step)."""
+    as in MJX (:func:`halted`: held still, no physics step). ``ctl_fn``: another controller
+    (params, ControlState, Sensed) -> (ControlState, ctrl, ControlInfo), jitted (e.g. the
+    walking QP's, :func:`hzdjax.sim.wbc_walk.make_walk_controller`); default the
+    SimSetup's."""
     log_every = max(1, round(log_dt / sx.timestep))
     n_log = int(np.ceil(duration / (log_every * sx.timestep)))
     m = apply_model(sx.robot.sim_mj, sx, pert)
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = np.asarray(qpos0), np.asarray(qvel0) + np.asarray(pert.dqvel)
     mujoco.mj_forward(m, d)
-    ctl_fn = sx.ctl_fn
+    ctl_fn = sx.ctl_fn if ctl_fn is None else ctl_fn
     cs = initial_control_state(x0=float(d.qpos[0]))
     ob = sense_c(sx, m, d)
     ev = _record(_empty_events(jnp.float64), 0, jnp.asarray(True), ob, cs.stance)

@@ -30,6 +30,12 @@ base decelerates); inequalities: the stance corners' friction pyramids and torqu
 The torso task outweighs the joints': the stance leg gives way to keep the torso on the
 gait's (the sim's leaf springs deflect under load, the gait's model has none).
 Touchdown is instantaneous here: no double-support phase, no impact map in the QP.
+
+The same update (:func:`walk_control`) runs inside MJX's physics step (:func:`make_walk_step`,
+sharing the step's forward pass) and as a controller of a MuJoCo C loop
+(:func:`make_walk_controller`: MJX's fwd_position and fwd_velocity from the sensed qpos and
+qvel, on whatever backend it is jitted for; :func:`hzdjax.sim.rollout.rollout_c`'s
+``ctl_fn``, benchmarks/bench_rollout.py's C workers).
 """
 
 from __future__ import annotations
@@ -141,6 +147,22 @@ def base_xy_accel(ctl: C.Controller, cfg: W.WbcConfig, p: C.ControlParams,
     return sign * a
 
 
+def walk_control(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig, m: mjx.Model, d: mjx.Data,
+                 p: C.ControlParams, cs: C.ControlState, s: C.Sensed):  # fmt: skip
+    """One update of the walking QP at the state of ``d`` (fwd_position and fwd_velocity
+    done; ``s`` the sensed quantities) -> (ControlState, ctrl (nu,), ControlInfo)."""
+    cs, td = C.detect_touchdown(ctl, p, cs, s)
+    tau, dtau = C._phase(ctl, p, cs, s)
+    offset, d_offset = C._placement(ctl, p, cs, s, tau, dtau)
+    t = walk_target(ctl, p, cs.stance, tau, dtau, offset, d_offset)
+    t = t._replace(a_xy=base_xy_accel(ctl, cfg, p, cs, s, tau))
+    ctrl, wi = W.solve_terms(w, walk_qp(w, cfg, m, d, t), W._layout(w, feet=1))
+    out = jnp.asarray(ctl.sim_of_out)
+    err = s.qpos[jnp.asarray(ctl.act_qadr)][out] - t.q_ref[out]
+    info = C.ControlInfo(tau=tau, error=err, saturated=wi.saturated, touchdown=td, ctrl=ctrl)
+    return cs, ctrl, info
+
+
 def make_walk_step(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = None):
     """A rollout step (m, d, params, state, observed, xfrc) -> (d, state, ControlInfo) for
     :func:`hzdjax.sim.rollout.make_rollout`: touchdown and phase from ``ctl`` (the
@@ -148,20 +170,27 @@ def make_walk_step(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = None):
     cfg = w.config if cfg is None else cfg
 
     def step(m, d, p: C.ControlParams, cs: C.ControlState, ob, xfrc):
-        s = ob.sensed
-        cs, td = C.detect_touchdown(ctl, p, cs, s)
-        tau, dtau = C._phase(ctl, p, cs, s)
-        offset, d_offset = C._placement(ctl, p, cs, s, tau, dtau)
-        t = walk_target(ctl, p, cs.stance, tau, dtau, offset, d_offset)
-        t = t._replace(a_xy=base_xy_accel(ctl, cfg, p, cs, s, tau))
-        lay = W._layout(w, feet=1)
-        d, wi = W.controlled_step(
-            w, m, d, lambda dd: W.solve_terms(w, walk_qp(w, cfg, m, dd, t), lay), xfrc
-        )
-        out = jnp.asarray(ctl.sim_of_out)
-        err = s.qpos[jnp.asarray(ctl.act_qadr)][out] - t.q_ref[out]
-        ctrl = d.ctrl  # what the step sent (solve_terms: tau / gear, clipped)
-        info = C.ControlInfo(tau=tau, error=err, saturated=wi.saturated, touchdown=td, ctrl=ctrl)
-        return d, cs, info
+        def ctrl_fn(dd):
+            cs_new, ctrl, info = walk_control(w, ctl, cfg, m, dd, p, cs, ob.sensed)
+            return ctrl, (cs_new, info)
+
+        d, (cs_new, info) = W.controlled_step(w, m, d, ctrl_fn, xfrc)
+        return d, cs_new, info  # info.ctrl: what the step sent (tau / gear, clipped)
 
     return step
+
+
+def make_walk_controller(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = None):
+    """The walking QP as a controller of a MuJoCo C loop: (params, state, Sensed) ->
+    (state, ctrl, ControlInfo), like :func:`hzdjax.sim.control.control` (jit and vmap it).
+    It computes the model quantities it needs (MJX's fwd_position and fwd_velocity) from
+    the sensed qpos and qvel, as a controller on the robot would."""
+    cfg = w.config if cfg is None else cfg
+    mx = mjx.put_model(w.robot.sim_mj)
+
+    def controller(p: C.ControlParams, cs: C.ControlState, s: C.Sensed):
+        d = mjx.make_data(mx).replace(qpos=s.qpos, qvel=s.qvel)
+        d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+        return walk_control(w, ctl, cfg, mx, d, p, cs, s)
+
+    return controller
