@@ -331,11 +331,10 @@ def main(argv=None) -> int:
               "speed": float(rows["speed"][a]), "status": str(rows["status"][a]),
               "reason": failure_reason(m, a, args.steps)}
              for a, i in enumerate(idx) if not m.passed[a]]  # fmt: skip
-    print(
-        f"MJX: passed {passed}/{n}"
-        f"{'' if mj['complete'] else ' (rollout cut short: not the pass rate)'}",
-        flush=True,
-    )
+    if mj["complete"]:
+        print(f"MJX: passed {passed}/{n}", flush=True)
+    else:
+        print("MJX: rollout cut short at the time budget: no pass rate", flush=True)
     c = None
     if not args.no_c:
         partial = {"library": str(args.library), "steps": args.steps, "mjx": mj, "c": None,
@@ -377,12 +376,12 @@ def main(argv=None) -> int:
         print(f"{name:<26}{c['wall_s']:>10.2f}{c['compile_s']:>13.1f}{c['steps_per_s']:>14.4g}"
               f"{'' if c['complete'] else '  (cut short)'}")  # fmt: skip
         print(f"MJX / C throughput: {res['ratio']:.2f}x")
-    if mj["complete"]:
+    if mj["complete"]:  # a cut-short rollout's "failures" are the steps it did not reach
         print(f"passed {passed}/{n} ({passed / n:.0%}): {args.steps} steps, "
               "|speed error| <= 10 %")  # fmt: skip
-    for f in fails[:20]:
-        print(f"  {f['gait']} L={f['step_length']:.3f} v={f['speed']:.3f} ({f['status']}): "
-              f"{f['reason']}")  # fmt: skip
+        for f in fails[:20]:
+            print(f"  {f['gait']} L={f['step_length']:.3f} v={f['speed']:.3f} "
+                  f"({f['status']}): {f['reason']}")  # fmt: skip
     out.write_text(json.dumps(res, indent=1, default=float))
     print(f"wrote {out}")
     return 0

@@ -69,6 +69,24 @@ def _timeit(f, *a, reps=3):
     return (time.perf_counter() - t) / reps
 
 
+def _print_program_memory(pm: dict, chunk: int) -> None:
+    """The split programs' buffers (XLA's memory analysis) of the chunk's batch, MB a gait:
+    the states (start's output), the derivative blocks (the pre programs' outputs), the
+    largest temporaries, and their sum, the live set of an iteration to a first
+    approximation (the allocator's peak may add fragmentation and workspaces)."""
+    mine = {k.split("/", 1)[1]: v for k, v in pm.items() if k.split("/", 1)[0] == str(chunk)}
+    if not mine:
+        return
+    mb = lambda b: b / 1e6 / chunk  # noqa: E731
+    states = mine.get("start", {}).get("output", 0)
+    blocks = sum(v["output"] for k, v in mine.items() if k.startswith("pre"))
+    temp = max(v["temp"] for v in mine.values())
+    which = max(mine, key=lambda k: mine[k]["temp"])
+    print(f"program buffers (MB a gait, batch {chunk}): states {mb(states):.1f}, derivative "
+          f"blocks {mb(blocks):.1f}, largest temporaries {mb(temp):.1f} ({which}); sum "
+          f"{mb(states + blocks + temp):.1f}", flush=True)  # fmt: skip
+
+
 def profile(prob, Z0, P, chunk):
     """Per-iteration kernels on one chunk, each batched: blocks (with Hessian), assembly +
     factorisation, one KKT solve, one constraint evaluation."""
@@ -405,7 +423,9 @@ def main(argv=None) -> int:
         dev = jax.devices()[0]
         res = {"robot": robot.name, "chunk": chunk, "device": str(dev.device_kind),
                "compile_s": t_compile, "lower_s": t_lower, "driver": driver,
-               "compile_times": ct, **_run_info()}  # fmt: skip
+               "compile_times": ct, "program_memory": solver.program_memory(),
+               **_run_info()}  # fmt: skip
+        _print_program_memory(res["program_memory"], chunk)
         out = Path(args.out or REPO / f"benchmarks/results/compile-{robot.name}.json")
         out.write_text(json.dumps(res, indent=2))
         print(f"wrote {out}")
@@ -451,8 +471,10 @@ def main(argv=None) -> int:
         "grid_points": sel.tolist(),
         "peak_device_bytes": peak,
         "peak_device_mb_per_gait": None if peak is None else peak / 1e6 / chunk,
+        "program_memory": solver.program_memory(),
         **_run_info(),
     }  # fmt: skip
+    _print_program_memory(res["program_memory"], chunk)
     if args.ipopt_ref:
         res["ipopt_ref"] = a = reference_agreement(ref, args.ipopt_ref, sols, sel)
         print(f"against {args.ipopt_ref}: status agrees on {a['status_agree']:.1%} of "

@@ -780,6 +780,40 @@ class IpmSolver:
         self.last_tail_programs = _future_state(small)
         return whole(st)
 
+    def program_memory(self) -> dict:
+        """The split driver's compiled programs' buffers, from XLA's memory analysis (no
+        run needed): ``{"<batch>/<program>": {"argument", "output", "alias", "temp",
+        "code"} in bytes}`` for every batch compiled so far (the tail batch's once ready;
+        its future is skipped while it compiles). On a device the live set of an
+        iteration is about the states (``start``'s output) plus the derivative blocks
+        (``pre*``'s outputs) plus the largest program's temporaries; the allocator's peak
+        may add fragmentation and library workspaces."""
+        out = {}
+        for key, v in list(self._fns.items()):
+            if len(key) < 4 or key[1] not in ("split", "tail"):
+                continue
+            if key[1] == "tail":
+                if not v.done() or v.exception() is not None:
+                    continue
+                v = v.result()
+            (start, pre, step), _ = v
+            for name, c in (("start", start), *((f"pre{i}", f) for i, f in enumerate(pre)),
+                            ("step", step)):  # fmt: skip
+                try:
+                    m = c.memory_analysis()
+                except Exception:  # noqa: BLE001 - not every backend has one
+                    m = None
+                if m is None:
+                    continue
+                out[f"{key[2][0]}/{name}"] = {
+                    "argument": int(m.argument_size_in_bytes),
+                    "output": int(m.output_size_in_bytes),
+                    "alias": int(m.alias_size_in_bytes),
+                    "temp": int(m.temp_size_in_bytes),
+                    "code": int(m.generated_code_size_in_bytes),
+                }
+        return out
+
     def tail_size(self, B: int) -> int:
         """The tail batch for chunks of ``B`` (0: no compaction): ``tail`` if set (and
         smaller than B), else on an accelerator with one device and B >= 32 the power of
