@@ -143,6 +143,13 @@ def test_tail_compaction_same_iterates(prob, batch, ipm_solutions):
     it, k = tail.last_tail
     assert k == 2 and 0 < it < max(s.iterations for s in sols)
     assert tail.last_tail_programs == "ready"
+    # XLA's memory analysis of both batches' programs: the states (start's output) and the
+    # derivative blocks grow with the batch
+    pm, B = tail.program_memory(), len(batch[0])
+    pres = sorted(k.split("/")[1] for k in pm if k.startswith(f"{B}/pre"))
+    assert pres and {f"{B}/start", f"{B}/step", "2/start", "2/step"} <= set(pm)
+    assert pm[f"{B}/start"]["output"] > pm["2/start"]["output"] > 0
+    assert pm[f"{B}/{pres[0]}"]["output"] > pm[f"2/{pres[0]}"]["output"] > 0
     for b, ref in enumerate(tail.solutions(st)):
         assert ref.status == sols[b].status and ref.iterations == sols[b].iterations
         np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)
