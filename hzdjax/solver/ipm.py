@@ -783,19 +783,16 @@ class IpmSolver:
     def program_memory(self) -> dict:
         """The split driver's compiled programs' buffers, from XLA's memory analysis (no
         run needed): ``{"<batch>/<program>": {"argument", "output", "alias", "temp",
-        "code"} in bytes}`` for every batch compiled so far (the tail batch's once ready;
-        its future is skipped while it compiles). On a device the live set of an
+        "code"} in bytes}`` for every batch compiled so far (the tail batch's once its
+        background compilation is done; of two option sets at one batch, the later).
+        On a device the live set of an
         iteration is about the states (``start``'s output) plus the derivative blocks
         (``pre*``'s outputs) plus the largest program's temporaries; the allocator's peak
         may add fragmentation and library workspaces."""
         out = {}
-        for key, v in list(self._fns.items()):
-            if len(key) < 4 or key[1] not in ("split", "tail"):
+        for key, v in list(self._fns.items()):  # the tail's are stored as "split" too
+            if len(key) < 4 or key[1] != "split":
                 continue
-            if key[1] == "tail":
-                if not v.done() or v.exception() is not None:
-                    continue
-                v = v.result()
             (start, pre, step), _ = v
             for name, c in (("start", start), *((f"pre{i}", f) for i, f in enumerate(pre)),
                             ("step", step)):  # fmt: skip
