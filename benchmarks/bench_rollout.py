@@ -87,18 +87,14 @@ def run_mjx(lib_dir, phase, take_all, max_gaits, steps, duration_factor, segment
 
     from hzdjax.sim import rollout as ro
     from hzdjax.sim.metrics import Settled, batch_metrics
+    from hzdjax.sim.validate import rollout_step
 
     robot, sx, params, qpos, qvel, rows, idx, gaits = _prepare(lib_dir, phase, take_all,
                                                                max_gaits, controller)  # fmt: skip
     duration = steps * float(max(g.T for g in gaits)) * duration_factor
     dqs = _copies(robot.sim_mj.nv, copies)
     perts = ro.stack([ro.nominal(robot, dqvel=dq) for dq in dqs])
-    step = None
-    if controller == "wbc":
-        from hzdjax.sim.wbc import make_wbc
-        from hzdjax.sim.wbc_walk import make_walk_step
-
-        step = make_walk_step(make_wbc(robot), sx.ctl)
+    step = rollout_step(robot, sx, controller)
     f = ro.make_rollout(sx, duration, step=step, segment=segment)
     print(f"MJX ({controller}): {len(idx)} gaits x {copies}, "
           f"{f.physics_steps * sx.timestep:.1f} s each (timestep {sx.timestep} s, "
@@ -184,8 +180,8 @@ def _c_worker(job):
     pad = [np.minimum(np.arange(i, i + chunk), n_d - 1) for i in range(0, n_d, chunk)]
     cs = jax.tree.map(lambda *a: np.stack(a),
                       *[initial_control_state(x0=float(d.qpos[0])) for d in datas])  # fmt: skip
-    cs = jax.tree.map(np.asarray, cs)
     params = jax.tree.map(np.asarray, params)
+    p_chunks = [jax.tree.map(lambda a, sel=sel: a[sel], params) for sel in pad]  # constant
     height0 = np.array([float(d.xpos[sx.torso_body][2]) for d in datas])
 
     def update(cs):
@@ -194,10 +190,9 @@ def _c_worker(job):
         held = np.array([bool(ro.halted(ob, h)) for ob, h in zip(obs, height0, strict=True)])
         sensed = jax.tree.map(lambda *x: np.stack(x), *[ob.sensed for ob in obs])
         outs = []
-        for sel in pad:
+        for sel, p in zip(pad, p_chunks, strict=True):
             take = lambda a, sel=sel: a[sel]  # noqa: E731
-            c, u, _ = ctl(jax.tree.map(take, params), jax.tree.map(take, cs),
-                          jax.tree.map(take, sensed))  # fmt: skip
+            c, u, _ = ctl(p, jax.tree.map(take, cs), jax.tree.map(take, sensed))
             outs.append((c, u))
         c = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n_d],
                          *[o[0] for o in outs])  # fmt: skip

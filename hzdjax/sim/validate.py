@@ -286,6 +286,17 @@ def rollout_inputs(lib, idx, phase: str, placement_gain: float = 0.0,
     return RolloutInputs(robot, prob, gaits, sx, params, qpos, qvel)
 
 
+def rollout_step(robot, sx, controller: str):
+    """The rollout step of ``controller`` for :func:`hzdjax.sim.rollout.make_rollout`: None
+    (the SimSetup's PD controller) for pd, the walking QP's for wbc."""
+    if controller != "wbc":
+        return None
+    from hzdjax.sim.wbc import make_wbc
+    from hzdjax.sim.wbc_walk import make_walk_step
+
+    return make_walk_step(make_wbc(robot), sx.ctl)
+
+
 def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
               placement_gain: float = 0.0, placement_integral: float = 0.0,
               progress=None, placement_law: str = "velocity"):  # fmt: skip
@@ -302,12 +313,7 @@ def _simulate(lib, idx, specs, steps: int, phase: str, controller: str = "pd",
                                                              placement_law)  # fmt: skip
     perts = ro.stack([ro.nominal(robot, **sp.kw) for sp in specs])
     duration = steps * float(max(g.T for g in gaits)) * DURATION_FACTOR
-    step = None
-    if controller == "wbc":
-        from hzdjax.sim.wbc import make_wbc
-        from hzdjax.sim.wbc_walk import make_walk_step
-
-        step = make_walk_step(make_wbc(robot), sx.ctl)
+    step = rollout_step(robot, sx, controller)
     f = ro.make_rollout(sx, duration, step=step, segment=SEGMENT_S)
     n = len(gaits)
     # the QP rollouts hang inside XLA's CPU runtime for batches of 8 or more (jaxlib 0.10.2,

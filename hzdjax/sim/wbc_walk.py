@@ -186,7 +186,7 @@ def make_walk_controller(w: W.Wbc, ctl: C.Controller, cfg: W.WbcConfig | None = 
     It computes the model quantities it needs (MJX's fwd_position and fwd_velocity) from
     the sensed qpos and qvel, as a controller on the robot would."""
     cfg = w.config if cfg is None else cfg
-    mx = mjx.put_model(w.robot.sim_mj)
+    mx = w.sim.mx
 
     def controller(p: C.ControlParams, cs: C.ControlState, s: C.Sensed):
         d = mjx.make_data(mx).replace(qpos=s.qpos, qvel=s.qvel)
