@@ -1,0 +1,84 @@
+"""The KKT factorisation's dense kernels alone, batched as the solver runs them.
+
+    python benchmarks/bench_linalg.py [--batch 121 484] [--n 412] [--rhs 438] [--out F.json]
+
+Each stage of ``hzdjax.solver.kkt.factor`` factorises its Schur pivot S_k (n x n; Digit,
+N = 10: 412) with ``jax.scipy.linalg.lu_factor``, solves it for the links and the couplings
+(``lu_solve`` with 96 + 342 = 438 right-hand sides), and in the inertia mode counts its
+negative eigenvalues (``eigvalsh``); the solve's scans call ``lu_solve`` with one or two
+columns. This times each of these on a batch of random, well-conditioned symmetric
+indefinite matrices of the stage's size, beside a matrix product of the same shapes (what
+the card does when it is not waiting), and a Cholesky factorisation of an SPD matrix of the
+same size (what a quasi-definite factorisation would call instead of the LU), so that a
+slow factorisation can be told from a slow library routine. Prints a table, writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+
+import hzdjax  # noqa: F401  (float64)
+
+
+def _timeit(f, *a, reps: int = 10) -> float:
+    jax.block_until_ready(f(*a))  # compile
+    t = time.perf_counter()
+    for _ in range(reps):
+        out = f(*a)
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t) / reps
+
+
+def kernels(B: int, n: int, rhs: int, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((B, n, n)) / np.sqrt(n)
+    S = jnp.asarray(M + M.transpose(0, 2, 1) + 4.0 * np.sign(rng.standard_normal((B, n, 1)))
+                    * np.eye(n))  # symmetric, indefinite, well conditioned  # fmt: skip
+    P = jnp.asarray(M @ M.transpose(0, 2, 1) + np.eye(n))  # SPD
+    R = jnp.asarray(rng.standard_normal((B, n, rhs)))
+    r2 = jnp.asarray(rng.standard_normal((B, n, 2)))
+    lu = jax.jit(jax.vmap(jsl.lu_factor))
+    F = lu(S)
+    solve = jax.jit(jax.vmap(lambda f, p, b: jsl.lu_solve((f, p), b)))
+    out = {
+        "lu_factor": _timeit(lu, S),
+        f"lu_solve_{rhs}": _timeit(solve, *F, R),
+        "lu_solve_2": _timeit(solve, *F, r2),
+        "eigvalsh": _timeit(jax.jit(jnp.linalg.eigvalsh), S),
+        "cholesky": _timeit(jax.jit(jnp.linalg.cholesky), P),
+        f"matmul_{n}x{n}x{rhs}": _timeit(jax.jit(jnp.matmul), S, R),
+    }
+    return {k: 1e3 * v for k, v in out.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, nargs="+", default=[121])
+    ap.add_argument("--n", type=int, default=412)
+    ap.add_argument("--rhs", type=int, default=438)
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    dev = jax.devices()[0]
+    res = {"device": dev.device_kind, "jax": jax.__version__, "n": a.n, "rhs": a.rhs,
+           "dtype": str(jnp.zeros(()).dtype), "ms": {}}  # fmt: skip
+    for B in a.batch:
+        res["ms"][str(B)] = kernels(B, a.n, a.rhs)
+    names = list(next(iter(res["ms"].values())))
+    print(f"{dev.device_kind}, jax {jax.__version__}, n = {a.n}, {res['dtype']}: ms a batched call")
+    print(f"{'kernel':<22}" + "".join(f"{'batch ' + b:>14}" for b in res["ms"]))
+    for k in names:
+        print(f"{k:<22}" + "".join(f"{res['ms'][b][k]:>14.2f}" for b in res["ms"]))
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(res, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
