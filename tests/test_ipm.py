@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess
-from hzdjax.solver import Status, kkt
+from hzdjax.solver import Status, ipm, kkt
 from hzdjax.solver.ipm import IpmOptions, IpmSolver
 
 N_INTERVALS = 12  # as tests/test_gait.py: the compiled derivative blocks are shared (cache)
@@ -130,11 +130,23 @@ def test_segmented_driver_same_iterates(prob, batch, ipm_solutions):
         np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)
 
 
+def test_compile_with_options_and_without_unknown_ones():
+    """_compile passes XLA options through, and compiles without them where this jaxlib
+    does not know one (the tail batch's options, TAIL_COMPILER_OPTIONS)."""
+    lo = jax.jit(lambda x: 2.0 * x).lower(jnp.ones(3))
+    assert float(ipm._compile(lo, {"xla_gpu_autotune_level": 0})(jnp.ones(3))[0]) == 2.0
+    assert float(ipm._compile(lo, {"xla_no_such_option_anywhere": 1})(jnp.ones(3))[0]) == 2.0
+    assert ipm.TAIL_COMPILER_OPTIONS["gpu"] == {"xla_gpu_autotune_level": 0}
+
+
 @pytest.mark.slow  # ~95 s of compilation
-def test_tail_compaction_same_iterates(prob, batch, ipm_solutions):
+def test_tail_compaction_same_iterates(prob, batch, ipm_solutions, monkeypatch):
     """The split driver with a tail batch of two (IpmSolver(tail=2)): once the NaN point
     has stopped, the other two go on in a batch of two (gathered, solved, scattered back);
-    the final iterates are the full batch's."""
+    the final iterates are the full batch's. The tail's programs compile with the GPU's
+    tail options here too (on a CPU XLA ignores them)."""
+    monkeypatch.setitem(ipm.TAIL_COMPILER_OPTIONS, jax.default_backend(),
+                        ipm.TAIL_COMPILER_OPTIONS["gpu"])  # fmt: skip
     solver, sols = ipm_solutions
     tail = IpmSolver(prob.nlp, batch[1][0], solver.options, tail=2)
     assert tail.tail_size(len(batch[0])) == 2

@@ -553,6 +553,29 @@ class _Pre(tuple):
         return tuple(f(st, P) for f in self)
 
 
+# XLA options for the tail batch's programs, by backend. They compile while the chunk's solve
+# keeps the card busy, and on a GPU XLA's autotuner times candidate kernels on the card: on
+# an H200 (2026-12-24, a chunk of 666) the tail's programs took 2 min 49 s to compile beside
+# the solve, with "Delay kernel timed out" from the autotuner's timer, and were not ready
+# for the library's second chunk, whose stragglers (90 iterations) then ran in the whole
+# batch. Level 0 takes cuBLAS's default algorithms instead (the tail's batch is small).
+TAIL_COMPILER_OPTIONS = {"gpu": {"xla_gpu_autotune_level": 0},
+                         "cuda": {"xla_gpu_autotune_level": 0}}  # fmt: skip
+
+
+def _compile(lowered, options=None):
+    """``lowered.compile`` with XLA ``options`` (a dict, or None); if this jaxlib does not
+    know one of them, the compilation without any."""
+    if not options:
+        return lowered.compile()
+    try:
+        return lowered.compile(compiler_options=options)
+    except Exception as e:  # noqa: BLE001 (jaxlib's error types vary across versions)
+        if "compile option" not in str(e):
+            raise
+        return lowered.compile()
+
+
 def _future_state(fut):
     """A background compilation's state, for the record: None (none), "ready", "compiling"
     or "failed: <error>"."""
@@ -652,7 +675,7 @@ class IpmSolver:
         return jax.jit(fn, in_shardings=tuple(NamedSharding(mesh, s) for s in specs),
                        out_shardings=NamedSharding(mesh, Spec("batch")))  # fmt: skip
 
-    def _split_programs(self, o: IpmOptions, Z0, P, lowered=None):
+    def _split_programs(self, o: IpmOptions, Z0, P, lowered=None, compiler_options=None):
         """The split driver's programs for these shapes, compiled ahead of time, and the
         seconds their compilation took (the first time): ``start(Z0, P)``, one program
         per part of ``StageNLP.blocks_pre`` (:func:`pre_blocks`; the gait NLP's: the node
@@ -662,7 +685,8 @@ class IpmSolver:
         on one core, so they compile side by side (and beside the next one's tracing),
         where the one-program driver compiles all of the code on one core. ``lowered``
         (a callable, if given): called once every program is lowered, while they compile
-        (the host's Python is idle then: the tail batch's tracing goes there)."""
+        (the host's Python is idle then: the tail batch's tracing goes there).
+        ``compiler_options``: XLA options for these compilations (:func:`_compile`)."""
         key = (o, "split", Z0.shape, P.shape)
         if key in self._fns:
             return self._fns[key]
@@ -677,7 +701,7 @@ class IpmSolver:
         done = {}
 
         def compile_(name, lo):  # in a thread: XLA's compile releases the GIL
-            out = lo.compile()
+            out = _compile(lo, compiler_options)
             done[name] = time.perf_counter() - t0
             return out
 
@@ -838,10 +862,11 @@ class IpmSolver:
             from concurrent.futures import Future
 
             fut = Future()
+            opts = TAIL_COMPILER_OPTIONS.get(jax.default_backend())
 
             def work():  # daemon: exit waits only for XLA compiles already under way
                 try:
-                    fut.set_result(self._split_programs(o, Z0, P))
+                    fut.set_result(self._split_programs(o, Z0, P, compiler_options=opts))
                 except BaseException as e:  # noqa: BLE001 (given to whoever waits)
                     fut.set_exception(e)
 
