@@ -289,6 +289,10 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--no-profile", action="store_true")
     ap.add_argument("--repeat", action="store_true", help="time a second, warm solve")
+    ap.add_argument("--stream", action="store_true",
+                    help="with --chunk below the grid's size: one batch of --chunk slots, each "
+                         "taking the next point as its own stops (IpmSolver.solve_stream), "
+                         "instead of chunk after chunk")  # fmt: skip
     ap.add_argument(
         "--progress",
         type=int,
@@ -320,6 +324,8 @@ def main(argv=None) -> int:
         ap.error("--only is for our solver alone (no --ipopt-procs, no --ipopt-only)")
     if args.ipopt_only and not args.ipopt_procs:
         ap.error("--ipopt-only needs --ipopt-procs")
+    if args.stream and args.progress:
+        ap.error("--stream prints no --progress (its slots hold points at different iterations)")
     if args.ipopt_resume and not args.ipopt_only:
         ap.error("--ipopt-resume is for --ipopt-only")
     hzdjax.enable_compilation_cache()
@@ -435,7 +441,10 @@ def main(argv=None) -> int:
         t_seg[0] = t2
     # split: the programs compiled above; one program: compiled again, from the persistent
     # cache (jit's cache is not AOT's)
-    sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress, segment=args.progress)
+    if args.stream:  # one batch of `chunk` slots kept full (continuous batching)
+        sols = solver.solve_stream(Z0, P, batch=chunk)
+    else:
+        sols = solver.solve_batch(Z0, P, chunk=chunk, progress=progress, segment=args.progress)
     t_first = time.perf_counter() - t2
     t_end_to_end = time.perf_counter() - t0
     tail_first, tail_programs = solver.last_tail, solver.last_tail_programs
@@ -443,7 +452,8 @@ def main(argv=None) -> int:
           f"at the end: {tail_programs})", flush=True)  # fmt: skip
     if args.repeat:
         t2 = time.perf_counter()
-        sols = solver.solve_batch(Z0, P, chunk=chunk)
+        sols = (solver.solve_stream(Z0, P, batch=chunk) if args.stream
+                else solver.solve_batch(Z0, P, chunk=chunk))  # fmt: skip
         print(f"repeat {time.perf_counter() - t2:.1f} s (tail: {solver.last_tail})", flush=True)
     t_solve = time.perf_counter() - t2
     dev = jax.devices()[0]
@@ -451,7 +461,8 @@ def main(argv=None) -> int:
     peak = stats.get("peak_bytes_in_use")
     words = [s.status.word for s in sols]
     res = {
-        "robot": robot.name, "points": B, "chunk": chunk, "nlp": prob.size_report(),
+        "robot": robot.name, "points": B, "chunk": chunk, "stream": args.stream,
+        "nlp": prob.size_report(),
         "settings": settings, "inertia": args.inertia,
         "device": str(dev.device_kind), "platform": dev.platform,
         "compile_s": t_compile, "lower_s": t_lower, "driver": driver, "compile_times": ct,

@@ -165,6 +165,18 @@ def test_tail_compaction_same_iterates(prob, batch, ipm_solutions, monkeypatch):
     for b, ref in enumerate(tail.solutions(st)):
         assert ref.status == sols[b].status and ref.iterations == sols[b].iterations
         np.testing.assert_allclose(ref.z, sols[b].z, rtol=0, atol=1e-12)
+    # continuous batching (solve_stream, the same compiled programs): six points through
+    # the three slots, the NaN point first (it stops at the start), each stopped point's
+    # slot taking the next one, the last two in the tail batch: every point's result is
+    # the full batch's
+    order = [2, 0, 1, 0, 2, 1]
+    Z6, P6 = batch[0][order], batch[1][order]
+    seen = []
+    got = tail.solve_stream(Z6, P6, batch=len(batch[0]), on_done=lambda i, s: seen.append(i))
+    assert sorted(seen) == list(range(6)) and tail.last_tail is not None
+    for i, ref in zip(order, got, strict=True):
+        assert ref.status == sols[i].status and ref.iterations == sols[i].iterations
+        np.testing.assert_allclose(ref.z, sols[i].z, rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="tail"):
         IpmSolver(prob.nlp, batch[1][0], solver.options, tail=-1)
 

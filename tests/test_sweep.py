@@ -133,6 +133,8 @@ BAD = {
     "hessian_chunk_negative": (_cfg(collocation__hessian_chunk=-1), "collocation.hessian_chunk"),
     "unknown_warm_start": (_cfg(warm_start="magic"), "warm_start.mode"),
     "bad_seed": (_cfg(warm_start={"mode": "continuation", "seed": [5, 0]}), "warm_start.seed"),
+    "stream_not_bool": (_cfg(solver__stream="yes"), "solver.stream"),
+    "stream_continuation": (_cfg(solver__stream=True, warm_start="continuation"), "solver.stream"),
     "step_width_planar": (_cfg(grid__step_width={"values": [0.1, 0.2]}), "grid.step_width"),
     "foot_gap_planar": (_cfg(limits__foot_gap=0.1), "limits.foot_gap"),
     "foot_gap_negative": (_cfg(limits__foot_gap=-0.1), "limits.foot_gap"),
@@ -387,6 +389,38 @@ def test_continuation_is_resume_safe(tmp_path, monkeypatch):
     with h5py.File(cut / "library.h5") as f:
         assert [f["gaits"][k].attrs["warm_start_from"] for k in sorted(f["gaits"])] == [-1, 0]
     assert list(lib.table["status"]) == ["converged"] * 2
+
+
+@pytest.mark.slow
+def test_stream_sweep_same_library_as_chunks(tmp_path):
+    """jax backend, 2 x 2 grid in chunks of 2: with solver.stream (one batch of 2 slots
+    kept full across both chunks) the library's statuses, iterations and solutions are the
+    chunk-by-chunk run's; both chunks' checkpoints are written; a resume that finds one of
+    them gone solves that chunk alone, to the same library."""
+    cfg = _cfg(solver={"backend": "jax", "max_iter": 200}, chunk=2)
+    rc, a = _sweep(tmp_path, cfg, "chunks")
+    assert rc == 0
+    cfg_s = _cfg(solver={"backend": "jax", "max_iter": 200, "stream": True}, chunk=2)
+    rc, b = _sweep(tmp_path, cfg_s, "stream")
+    assert rc == 0 and _chunks(b) == 2
+
+    def gaits(path):
+        with h5py.File(path, "r") as f:
+            return {k: (str(g.attrs["status"]), int(g.attrs["iterations"]), g["z"][()])
+                    for k, g in f["gaits"].items()}  # fmt: skip
+
+    ga, gb = gaits(a / "library.h5"), gaits(b / "library.h5")
+    assert sorted(ga) == sorted(gb) and len(ga) == 4
+    for k in ga:
+        assert ga[k][:2] == gb[k][:2], k
+        np.testing.assert_allclose(gb[k][2], ga[k][2], rtol=0, atol=1e-12, err_msg=k)
+    (b / "chunks" / "chunk_00001.npz").unlink()
+    rc, _ = _sweep(tmp_path, cfg_s, "stream", "--resume")
+    assert rc == 0 and _chunks(b) == 2
+    gc = gaits(b / "library.h5")
+    for k in ga:
+        assert gc[k][:2] == ga[k][:2], k
+        np.testing.assert_allclose(gc[k][2], ga[k][2], rtol=0, atol=1e-12, err_msg=k)
 
 
 def test_plan_waves_and_chunks():

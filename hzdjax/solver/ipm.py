@@ -587,6 +587,31 @@ def _future_state(fut):
     return "ready" if e is None else f"failed: {type(e).__name__}: {e}"
 
 
+@jax.jit
+def _take(st, i):
+    """The states of slots ``i`` (a fixed-size gather: one program per length of i)."""
+    return jax.tree_util.tree_map(lambda a: a[i], st)
+
+
+def _bucket(i: np.ndarray) -> jnp.ndarray:
+    """Indices ``i`` padded with copies of the first to a power of two in length (so that
+    :func:`_take` compiles for a few lengths, not for every count of stopped points)."""
+    n = 1 << int(np.ceil(np.log2(max(len(i), 1))))
+    return jnp.asarray(np.concatenate([i, np.repeat(i[:1], n - len(i))]))
+
+
+@jax.jit
+def _refill(st, Pd, pend, Pp, src, mask):
+    """Slots where ``mask`` take the pending states ``pend[src]`` and targets ``Pp[src]``
+    (fixed shapes: one program)."""
+
+    def put(a, b):
+        m = mask.reshape((-1,) + (1,) * (a.ndim - 1))
+        return jnp.where(m, b[src], a)
+
+    return jax.tree_util.tree_map(put, st, pend), put(Pd, Pp)
+
+
 def _max_steps(o: IpmOptions) -> int:
     """A step bound that never binds: every point stops by ``max_iter`` + 1 iterations."""
     return o.max_iter + 2
@@ -948,6 +973,97 @@ class IpmSolver:
             st = jax.block_until_ready(self.solve_states(z, p, options, progress, segment))
             dt = (time.perf_counter() - t0) / nb
             out += self.solutions(st, dt)[:nb]
+        return out
+
+    def solve_stream(self, Z0, P, options: IpmOptions | None = None, batch: int | None = None,
+                     on_done=None) -> list[Solution]:  # fmt: skip
+        """Solve every (z0, p) pair in one batch of ``batch`` slots kept full: when a point
+        stops, its slot takes the next point (its initial state from the batch's ``start``
+        program, made ``batch`` points at a time ahead of need), so no slot waits for a
+        chunk's slowest point (continuous batching); once no point is left to start, the
+        tail compaction as in :meth:`solve_states`. A point's iterates are those of any
+        other batch (each point's arithmetic is its own). The split driver's programs for
+        ``batch`` points are the chunk's of :meth:`solve_batch` (the same compiled
+        programs). ``on_done(i, solution)`` is called as point i stops. Returns the
+        solutions in the points' order; a solution's solve_time is its slot's wall time
+        from the point's start to its stop over the batch's slots (its share of the batch:
+        they sum to about the stream's wall time).
+        Where the split driver is off or there are several devices: :meth:`solve_batch`."""
+        Z0, P = np.asarray(Z0, float), np.asarray(P, float)
+        N, o = Z0.shape[0], options or self.options
+        if N == 0:
+            return []
+        B = self.chunk_size(batch or N)
+        if (
+            not self.split
+            or self.n_devices > 1
+            or (o.inertia == "inertia" and jax.default_backend() == "cpu")  # see solve_states
+        ):
+            sols = self.solve_batch(Z0, P, o, chunk=B)
+            for i, sol in enumerate(sols):
+                if on_done is not None:
+                    on_done(i, sol)
+            return sols
+        pad = lambda a, i: a[np.minimum(i, N - 1)]  # noqa: E731 (past the end: copies)
+        T, tail = self._tail_starter(o, jnp.asarray(pad(Z0, np.arange(B))),
+                                     jnp.asarray(pad(P, np.arange(B))))  # fmt: skip
+        start, pre, stp = self._split_programs(o, jnp.asarray(pad(Z0, np.arange(B))),
+                                               jnp.asarray(pad(P, np.arange(B))),
+                                               lowered=tail)[0]  # fmt: skip
+        small = tail() if T else None
+        self.last_tail = None
+
+        def starts(first):  # points first .. first + B - 1 (padded): initial states, targets
+            Pp = jnp.asarray(pad(P, np.arange(first, first + B)))
+            return start(jnp.asarray(pad(Z0, np.arange(first, first + B))), Pp), Pp
+
+        slot = np.where(np.arange(B) < N, np.arange(B), N)  # each slot's point; N: none
+        since = np.full(B, time.perf_counter())  # when each slot's point started
+        (st, Pd), nxt = starts(0), min(B, N)  # nxt: the next point to start
+        pend, Ppend, pend_first = None, None, 0  # a batch of initial states made ahead
+        out: list[Solution | None] = [None] * N
+        compacted, it = False, 0
+        while True:
+            it += 1
+            st = stp(st, pre(st, Pd), Pd)
+            status = np.asarray(st.status)
+            now = time.perf_counter()
+            stopped = np.flatnonzero((slot < N) & (status != RUNNING))
+            if stopped.size:
+                got = self.solutions(_take(st, _bucket(stopped)))
+                for j, b in enumerate(stopped):
+                    got[j] = got[j]._replace(solve_time=(now - since[b]) / B)
+                    out[slot[b]] = got[j]
+                    if on_done is not None:
+                        on_done(int(slot[b]), got[j])
+                slot[stopped] = N
+            free = np.flatnonzero(slot >= N)
+            if not compacted and nxt < N and free.size:  # the free slots take the next points
+                src, mask = np.zeros(B, np.int32), np.zeros(B, bool)
+                for b in free[: N - nxt]:
+                    if pend is None or nxt >= pend_first + B:
+                        if mask.any():  # the pending batch used up: put its points in first
+                            st, Pd = _refill(st, Pd, pend, Ppend, src, mask)
+                            mask[:] = False
+                        (pend, Ppend), pend_first = starts(nxt), nxt
+                    src[b], mask[b], slot[b], since[b] = nxt - pend_first, True, nxt, now
+                    nxt += 1
+                st, Pd = _refill(st, Pd, pend, Ppend, src, mask)
+            run = np.flatnonzero(slot < N)
+            if not run.size and nxt >= N:
+                break
+            if it > _max_steps(o) * (N // B + 2):  # cannot happen: every point stops in time
+                raise RuntimeError("IpmSolver.solve_stream: points still running")
+            if (not compacted and nxt >= N and small is not None and run.size <= T
+                    and small.done() and small.exception() is None):  # fmt: skip
+                # the tail (see _solve_split): the running points go on in a batch of T
+                _, pre, stp = small.result()[0]
+                compacted, self.last_tail = True, (it, run.size)
+                sel = jnp.asarray(np.concatenate([run, np.repeat(run[:1], T - run.size)]))
+                st, Pd = _take(st, sel), Pd[sel]
+                slot = np.concatenate([slot[run], np.full(T - run.size, N)])
+                since = np.concatenate([since[run], np.full(T - run.size, since[run[0]])])
+        self.last_tail_programs = _future_state(small)
         return out
 
     def solve(self, z0, p, options: IpmOptions | None = None) -> Solution:

@@ -80,6 +80,16 @@ def solve_chunk(problem, P, Z0, backend: str, options: SolveOptions) -> list[Sol
     return list(solver.solve_batch(Z0, P))
 
 
+def solve_stream(problem, P, Z0, options: SolveOptions, on_done) -> None:
+    """Solve the points ``P`` (N, 4) from ``Z0`` (N, n) with the jax backend in one batch of
+    ``options.batch`` slots kept full (:meth:`IpmSolver.solve_stream`), calling
+    ``on_done(i, solution)`` as point i stops."""
+    P, Z0 = np.asarray(P, float), np.asarray(Z0, float)
+    check_backend("jax", options.source)
+    solver = _jax_solver(problem, P[0], options)
+    solver.solve_stream(Z0, P, batch=options.batch or len(P), on_done=on_done)
+
+
 def compile_ahead(problem, P, backend: str, options: SolveOptions):
     """Start compiling the jax backend's solver for chunks like ``P`` (B, 4) in a thread of
     its own, so that the chunk's initial guesses are computed while XLA compiles (the

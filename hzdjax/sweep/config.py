@@ -144,6 +144,10 @@ class Solver(_Model):
     # jax: the Newton matrix's test, "curvature" (inertia-free) or "inertia" (IPOPT's: the
     # KKT matrix's negative eigenvalues counted; dearer, closer to IPOPT's path)
     inertia: Literal["curvature", "inertia"] = "curvature"
+    # jax: one batch of `chunk` slots kept full across the chunks, each slot taking the next
+    # point as its own stops (IpmSolver.solve_stream), instead of chunk after chunk (each as
+    # long as its slowest point); checkpoints still per chunk; generic warm starts only
+    stream: StrictBool = False
 
 
 class WarmStart(_Model):
@@ -328,6 +332,9 @@ def _check(cfg: SweepConfig, file: Path) -> None:
     _check_step_times(cfg, file)
     seed = cfg.warm_start.seed
     shape = tuple(len(a.points()) for a in cfg.grid.values())
+    if cfg.solver.stream and cfg.warm_start.mode == "continuation":
+        raise ConfigError(file, "solver.stream", "needs warm_start: generic (a continuation "
+                          "starts points from earlier chunks' solutions)")  # fmt: skip
     if seed is not None:
         if cfg.warm_start.mode != "continuation":
             raise ConfigError(file, "warm_start.seed", "only for mode: continuation")

@@ -486,6 +486,9 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
         inertia=s.cfg.solver.inertia,
     )
     waits = n_proc > 1 and (rank == 0 or s.cfg.warm_start.mode == "continuation")
+    # solver.stream: the chunks to solve go through one batch of slots together (below)
+    stream = s.cfg.solver.stream and s.cfg.solver.backend == "jax" and n_proc == 1
+    todo = []  # (chunk, points) left to the stream
     _print_header(s, progress)
     bar = Progress(s.grid.size, len(s.plan.chunks), progress)
     done = n_solved = 0
@@ -500,6 +503,9 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
                 _wait_for(path)
             data = load_checkpoint(path, pts, key, cfg.file) if path.is_file() else None
             t, solved = time.perf_counter(), 0
+            if data is None and stream:
+                todo.append((c, pts))
+                continue
             if data is None:
                 P_c = s.grid.targets()[pts]
                 # the first chunk solved here: the solver compiles while its guesses are made
@@ -519,6 +525,10 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
             solve_wall += wall if solved else 0.0
             conv = int(np.sum(res.status == int(Status.CONVERGED)))
             bar.update(c, done, conv, solved, wall, float(np.sum(data["solve_time"])))
+        if todo:
+            n_solved += len(np.concatenate([p for _, p in todo]))
+            done, wall = _run_stream(s, opts, res, bar, todo, key, done)
+            solve_wall += wall
     finally:
         bar.close()
     if rank > 0:  # process 0 merges the library
@@ -541,6 +551,43 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
     if progress:
         print_summary(s, result)
     return result
+
+
+def _run_stream(s: Setup, opts, res: Results, bar: Progress, todo, key, done: int):
+    """The chunks ``todo`` [(chunk, points)] through one batch of slots kept full
+    (``solver.stream``): their guesses first (the solver compiling meanwhile), then one
+    :func:`backends.solve_stream`; each chunk's checkpoint is written as its last point
+    stops. Returns (gaits done, the stream's wall time)."""
+    P_all = s.grid.targets()
+    t0 = time.perf_counter()
+    compiled = backends.compile_ahead(s.problem, P_all[todo[0][1]], "jax", opts)
+    guesses = [warm_starts(s, pts, res) for _, pts in todo]
+    compiled()
+    pts_all = np.concatenate([p for _, p in todo])
+    owner = np.concatenate([np.full(len(p), j) for j, (_, p) in enumerate(todo)])
+    first = np.cumsum([0] + [len(p) for _, p in todo])
+    got: dict[int, dict] = {j: {} for j in range(len(todo))}
+    state = {"done": done, "t": t0}
+
+    def on_done(i, sol):
+        j = int(owner[i])
+        got[j][i - first[j]] = sol
+        c, pts = todo[j]
+        if len(got[j]) < len(pts):
+            return
+        data = _from_solutions([got[j][k] for k in range(len(pts))], guesses[j][1])
+        save_checkpoint(chunk_path(s.cfg.out, c), pts, data, key)
+        res.put(pts, data)
+        state["done"] += len(pts)
+        now = time.perf_counter()
+        conv = int(np.sum(res.status == int(Status.CONVERGED)))
+        bar.update(c, state["done"], conv, len(pts), now - state["t"],
+                   float(np.sum(data["solve_time"])))  # fmt: skip
+        state["t"] = now
+
+    Z0 = np.concatenate([g[0] for g in guesses])
+    backends.solve_stream(s.problem, P_all[pts_all], Z0, opts, on_done)
+    return state["done"], time.perf_counter() - t0
 
 
 def _jax_process() -> tuple[int, int]:
