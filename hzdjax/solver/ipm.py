@@ -987,8 +987,8 @@ class IpmSolver:
         programs). ``on_done(i, solution)`` is called as point i stops. Returns the
         solutions in the points' order; a solution's solve_time is its slot's wall time
         from the point's start to its stop over the batch's slots (its share of the batch:
-        they sum to about the stream's wall time).
-        Where the split driver is off or there are several devices: :meth:`solve_batch`."""
+        they sum to about the stream's wall time). Where the split driver is off or there
+        are several devices: :meth:`solve_batch` a batch at a time."""
         Z0, P = np.asarray(Z0, float), np.asarray(P, float)
         N, o = Z0.shape[0], options or self.options
         if N == 0:
@@ -999,10 +999,12 @@ class IpmSolver:
             or self.n_devices > 1
             or (o.inertia == "inertia" and jax.default_backend() == "cpu")  # see solve_states
         ):
-            sols = self.solve_batch(Z0, P, o, chunk=B)
-            for i, sol in enumerate(sols):
-                if on_done is not None:
-                    on_done(i, sol)
+            sols = []  # chunk after chunk, each reported as it ends
+            for i in range(0, N, B):
+                sols += self.solve_batch(Z0[i : i + B], P[i : i + B], o, chunk=B)
+                for j in range(i, len(sols)):
+                    if on_done is not None:
+                        on_done(j, sols[j])
             return sols
         pad = lambda a, i: a[np.minimum(i, N - 1)]  # noqa: E731 (past the end: copies)
         T, tail = self._tail_starter(o, jnp.asarray(pad(Z0, np.arange(B))),
