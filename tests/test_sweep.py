@@ -396,7 +396,8 @@ def test_stream_sweep_same_library_as_chunks(tmp_path):
     """jax backend, 2 x 2 grid in chunks of 2: with solver.stream (one batch of 2 slots
     kept full across both chunks) the library's statuses, iterations and solutions are the
     chunk-by-chunk run's; both chunks' checkpoints are written; a resume that finds one of
-    them gone solves that chunk alone, to the same library."""
+    them gone solves that chunk alone, to the same library, streamed or not (the setting
+    does not change what a sweep computes: a resume may switch it)."""
     cfg = _cfg(solver={"backend": "jax", "max_iter": 200}, chunk=2)
     rc, a = _sweep(tmp_path, cfg, "chunks")
     assert rc == 0
@@ -414,13 +415,14 @@ def test_stream_sweep_same_library_as_chunks(tmp_path):
     for k in ga:
         assert ga[k][:2] == gb[k][:2], k
         np.testing.assert_allclose(gb[k][2], ga[k][2], rtol=0, atol=1e-12, err_msg=k)
-    (b / "chunks" / "chunk_00001.npz").unlink()
-    rc, _ = _sweep(tmp_path, cfg_s, "stream", "--resume")
-    assert rc == 0 and _chunks(b) == 2
-    gc = gaits(b / "library.h5")
-    for k in ga:
-        assert gc[k][:2] == ga[k][:2], k
-        np.testing.assert_allclose(gc[k][2], ga[k][2], rtol=0, atol=1e-12, err_msg=k)
+    for flags in ((cfg_s, "stream"), (cfg, "chunks")):  # resumed streamed, then chunked
+        (b / "chunks" / "chunk_00001.npz").unlink()
+        rc, _ = _sweep(tmp_path, flags[0], "stream", "--resume")
+        assert rc == 0 and _chunks(b) == 2, flags[1]
+        gc = gaits(b / "library.h5")
+        for k in ga:
+            assert gc[k][:2] == ga[k][:2], k
+            np.testing.assert_allclose(gc[k][2], ga[k][2], rtol=0, atol=1e-12, err_msg=k)
 
 
 def test_plan_waves_and_chunks():

@@ -216,11 +216,19 @@ def make_plan(cfg: SweepConfig, grid: Grid) -> Plan:
     return Plan(tuple(chunks), wave)
 
 
+def _what_it_computes(d: dict) -> dict:
+    """A resolved config (as a dict) less what does not change the solutions: the output
+    folder, where it runs (``devices``) and how the chunks are batched (``solver.stream``:
+    each point's iterates are a chunk run's)."""
+    d = {**d, "solver": {k: v for k, v in (d.get("solver") or {}).items() if k != "stream"}}
+    for k in ("output", "devices"):
+        d.pop(k, None)
+    return d
+
+
 def sweep_key(cfg: SweepConfig) -> str:
     """Hash of the resolved config less its output folder (identifies a sweep's chunks)."""
-    d = cfg.dump()
-    d.pop("output")
-    d.pop("devices")  # where it runs does not change what it computes
+    d = _what_it_computes(cfg.dump())
     return hashlib.sha256(yaml.safe_dump(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -261,11 +269,8 @@ def _check_folder(s: Setup, resume: bool) -> int:
             f"{out} is not empty and holds no {RESOLVED} "
             "(not a sweep folder): use --out DIR to write elsewhere",
         )
-    stored = yaml.safe_load(stored_path.read_text()) or {}
-    now = yaml.safe_load(cfg.to_yaml())
-    for k in ("output", "devices"):
-        stored.pop(k, None)
-        now.pop(k, None)
+    stored = _what_it_computes(yaml.safe_load(stored_path.read_text()) or {})
+    now = _what_it_computes(yaml.safe_load(cfg.to_yaml()))
     diff = config_diff(stored, now)
     if diff:
         raise ConfigError(
