@@ -559,8 +559,7 @@ class _Pre(tuple):
 # the solve, with "Delay kernel timed out" from the autotuner's timer, and were not ready
 # for the library's second chunk, whose stragglers (90 iterations) then ran in the whole
 # batch. Level 0 takes cuBLAS's default algorithms instead (the tail's batch is small).
-TAIL_COMPILER_OPTIONS = {"gpu": {"xla_gpu_autotune_level": 0},
-                         "cuda": {"xla_gpu_autotune_level": 0}}  # fmt: skip
+TAIL_COMPILER_OPTIONS = {"gpu": {"xla_gpu_autotune_level": 0}}  # jax.default_backend()'s names
 
 
 def _compile(lowered, options=None):
@@ -1006,22 +1005,24 @@ class IpmSolver:
                     if on_done is not None:
                         on_done(j, sols[j])
             return sols
-        pad = lambda a, i: a[np.minimum(i, N - 1)]  # noqa: E731 (past the end: copies)
-        T, tail = self._tail_starter(o, jnp.asarray(pad(Z0, np.arange(B))),
-                                     jnp.asarray(pad(P, np.arange(B))))  # fmt: skip
-        start, pre, stp = self._split_programs(o, jnp.asarray(pad(Z0, np.arange(B))),
-                                               jnp.asarray(pad(P, np.arange(B))),
-                                               lowered=tail)[0]  # fmt: skip
+
+        def batch_of(first):  # points first .. first + B - 1, past the end copies of the last
+            i = np.minimum(np.arange(first, first + B), N - 1)
+            return jnp.asarray(Z0[i]), jnp.asarray(P[i])
+
+        Zb, Pd = batch_of(0)
+        T, tail = self._tail_starter(o, Zb, Pd)
+        start, pre, stp = self._split_programs(o, Zb, Pd, lowered=tail)[0]
         small = tail() if T else None
         self.last_tail = None
 
-        def starts(first):  # points first .. first + B - 1 (padded): initial states, targets
-            Pp = jnp.asarray(pad(P, np.arange(first, first + B)))
-            return start(jnp.asarray(pad(Z0, np.arange(first, first + B))), Pp), Pp
+        def starts(first):  # the initial states and targets of a batch of points
+            Zp, Pp = batch_of(first)
+            return start(Zp, Pp), Pp
 
         slot = np.where(np.arange(B) < N, np.arange(B), N)  # each slot's point; N: none
         since = np.full(B, time.perf_counter())  # when each slot's point started
-        (st, Pd), nxt = starts(0), min(B, N)  # nxt: the next point to start
+        st, nxt = start(Zb, Pd), min(B, N)  # nxt: the next point to start
         pend, Ppend, pend_first = None, None, 0  # a batch of initial states made ahead
         out: list[Solution | None] = [None] * N
         compacted, it = False, 0

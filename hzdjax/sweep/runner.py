@@ -531,7 +531,7 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
             conv = int(np.sum(res.status == int(Status.CONVERGED)))
             bar.update(c, done, conv, solved, wall, float(np.sum(data["solve_time"])))
         if todo:
-            n_solved += len(np.concatenate([p for _, p in todo]))
+            n_solved += sum(len(p) for _, p in todo)
             done, wall = _run_stream(s, opts, res, bar, todo, key, done)
             solve_wall += wall
     finally:
