@@ -318,8 +318,17 @@ def main(argv=None) -> int:
     ap.add_argument("--only", type=int, nargs="+", default=None, metavar="I",
                     help="our solver on these points of the grid alone (numbered step "
                     "length first, then speed: 0 .. n-1), to check with --ipopt-ref")  # fmt: skip
+    ap.add_argument("--xla-option", action="append", default=[], metavar="NAME=VALUE",
+                    help="an XLA option for the solver's programs (IpmSolver compiler_options; "
+                    "repeatable), e.g. xla_gpu_force_compilation_parallelism=4")  # fmt: skip
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    xla_options = {}
+    for item in args.xla_option:
+        name, eq, value = item.partition("=")
+        if not eq or not name:
+            ap.error(f"--xla-option: expected NAME=VALUE, got {item!r}")
+        xla_options[name] = int(value) if value.lstrip("-").isdigit() else value
     if args.only and (args.ipopt_procs or args.ipopt_only):
         ap.error("--only is for our solver alone (no --ipopt-procs, no --ipopt-only)")
     if args.ipopt_only and not args.ipopt_procs:
@@ -383,7 +392,13 @@ def main(argv=None) -> int:
               f"{int(np.median(it))} max {max(it)}, {r['mean_solve_s_per_gait']:.1f} s a gait, "
               f"wrote {out} and {npz}")  # fmt: skip
         return 0
-    solver = ipm.IpmSolver(prob.nlp, P[0], opts, split=False if args.one_program else None)
+    solver = ipm.IpmSolver(
+        prob.nlp,
+        P[0],
+        opts,
+        split=False if args.one_program else None,
+        compiler_options=xla_options,
+    )
     # the solver's programs for the chunk, lowered then compiled ahead of time (split: the
     # start, the node derivatives and the rest of an iteration, compiled side by side;
     # --one-program: the start and the loop, the loop the same for a whole solve and for
@@ -429,8 +444,8 @@ def main(argv=None) -> int:
         dev = jax.devices()[0]
         res = {"robot": robot.name, "chunk": chunk, "device": str(dev.device_kind),
                "compile_s": t_compile, "lower_s": t_lower, "driver": driver,
-               "compile_times": ct, "program_memory": solver.program_memory(),
-               **_run_info()}  # fmt: skip
+               "xla_options": xla_options, "compile_times": ct,
+               "program_memory": solver.program_memory(), **_run_info()}  # fmt: skip
         _print_program_memory(res["program_memory"], chunk)
         out = Path(args.out or REPO / f"benchmarks/results/compile-{robot.name}.json")
         out.write_text(json.dumps(res, indent=2))
@@ -465,7 +480,8 @@ def main(argv=None) -> int:
         "nlp": prob.size_report(),
         "settings": settings, "inertia": args.inertia,
         "device": str(dev.device_kind), "platform": dev.platform,
-        "compile_s": t_compile, "lower_s": t_lower, "driver": driver, "compile_times": ct,
+        "compile_s": t_compile, "lower_s": t_lower, "driver": driver,
+        "xla_options": xla_options, "compile_times": ct,
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,
         "wall_with_compile_s": t_compile + t_first,  # a cold run: the first call
         "guess_s": t_guess,  # made beside the compilation

@@ -135,8 +135,20 @@ def test_compile_with_options_and_without_unknown_ones():
     does not know one (the tail batch's options, TAIL_COMPILER_OPTIONS)."""
     lo = jax.jit(lambda x: 2.0 * x).lower(jnp.ones(3))
     assert float(ipm._compile(lo, {"xla_gpu_autotune_level": 0})(jnp.ones(3))[0]) == 2.0
-    assert float(ipm._compile(lo, {"xla_no_such_option_anywhere": 1})(jnp.ones(3))[0]) == 2.0
+    with pytest.warns(RuntimeWarning, match="xla_no_such_option_anywhere"):
+        assert float(ipm._compile(lo, {"xla_no_such_option_anywhere": 1})(jnp.ones(3))[0]) == 2.0
     assert ipm.TAIL_COMPILER_OPTIONS["gpu"] == {"xla_gpu_autotune_level": 0}
+
+
+def test_solver_compiler_options_checked(prob, batch):
+    """IpmSolver(compiler_options=...) takes a dict of XLA options (its programs' and, with
+    the tail's own added, the tail's) and refuses anything else."""
+    opts = {"xla_gpu_force_compilation_parallelism": 4}
+    solver = IpmSolver(prob.nlp, batch[1][0], compiler_options=opts)
+    assert solver.compiler_options == opts and solver.compiler_options is not opts
+    assert IpmSolver(prob.nlp, batch[1][0]).compiler_options == {}
+    with pytest.raises(ValueError, match="compiler_options"):
+        IpmSolver(prob.nlp, batch[1][0], compiler_options=[("xla_gpu_autotune_level", 0)])
 
 
 @pytest.mark.slow  # ~95 s of compilation

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -572,6 +573,8 @@ def _compile(lowered, options=None):
     except Exception as e:  # noqa: BLE001 (jaxlib's error types vary across versions)
         if "compile option" not in str(e):
             raise
+        warnings.warn(f"XLA options {options} not all known to this jaxlib ({e}): compiled "
+                      "without them", RuntimeWarning, stacklevel=2)  # fmt: skip
         return lowered.compile()
 
 
@@ -657,11 +660,20 @@ class IpmSolver:
     one, a chunk's batch axis is split over them (``jax.shard_map`` over a one-axis Mesh);
     every device runs its own share's while_loop to its own end, with no communication, and
     chunks are padded to a multiple of the device count. A point's answer does not depend on
-    the batch it is solved in, so the result equals the one-device run's."""
+    the batch it is solved in, so the result equals the one-device run's.
+
+    ``compiler_options`` (split driver): XLA options for its programs' compilation (a dict
+    of XLA debug options, e.g. ``{"xla_gpu_force_compilation_parallelism": 4}``; one this
+    jaxlib does not know: compiled without any, :func:`_compile`); the tail's add
+    ``TAIL_COMPILER_OPTIONS``."""
 
     def __init__(self, nlp: StageNLP, p_example=None, options: IpmOptions = IpmOptions(),
-                 devices=None, split: bool | None = None, tail: int | None = None):  # fmt: skip
+                 devices=None, split: bool | None = None, tail: int | None = None,
+                 compiler_options: dict | None = None):  # fmt: skip
         self.nlp, self.options = nlp, options
+        if compiler_options is not None and not isinstance(compiler_options, dict):
+            raise ValueError(f"IpmSolver: compiler_options must be a dict: {compiler_options!r}")
+        self.compiler_options = dict(compiler_options or {})
         self.P, self.cl, self.cu = problem_data(nlp)
         self.devices = None if devices is None else resolve_devices(devices)
         can = nlp.blocks_fn is not None and bool(nlp.blocks_pre)
@@ -710,7 +722,8 @@ class IpmSolver:
         where the one-program driver compiles all of the code on one core. ``lowered``
         (a callable, if given): called once every program is lowered, while they compile
         (the host's Python is idle then: the tail batch's tracing goes there).
-        ``compiler_options``: XLA options for these compilations (:func:`_compile`)."""
+        ``compiler_options``: XLA options for these compilations (:func:`_compile`; None:
+        the solver's)."""
         key = (o, "split", Z0.shape, P.shape)
         if key in self._fns:
             return self._fns[key]
@@ -725,7 +738,8 @@ class IpmSolver:
         done = {}
 
         def compile_(name, lo):  # in a thread: XLA's compile releases the GIL
-            out = _compile(lo, compiler_options)
+            out = _compile(lo, self.compiler_options if compiler_options is None
+                           else compiler_options)  # fmt: skip
             done[name] = time.perf_counter() - t0
             return out
 
@@ -886,7 +900,7 @@ class IpmSolver:
             from concurrent.futures import Future
 
             fut = Future()
-            opts = TAIL_COMPILER_OPTIONS.get(jax.default_backend())
+            opts = {**self.compiler_options, **TAIL_COMPILER_OPTIONS.get(jax.default_backend(), {})}
 
             def work():  # daemon: exit waits only for XLA compiles already under way
                 try:
@@ -918,8 +932,9 @@ class IpmSolver:
         lo_start = start.lower(Z0, P)
         lo_run = run.lower(lo_start.out_info, P, jnp.asarray(0, jnp.int32))
         t_lower = time.perf_counter() - t0
-        lo_start.compile()
-        lo_run.compile()  # jit's cache is not AOT's: the solve reads the persistent cache
+        _compile(lo_start, self.compiler_options)
+        # jit's cache is not AOT's: the solve reads the persistent cache
+        _compile(lo_run, self.compiler_options)
         return {"lower_s": t_lower, "compile_s": time.perf_counter() - t0}
 
     def chunk_size(self, chunk: int) -> int:

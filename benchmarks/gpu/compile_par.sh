@@ -1,0 +1,25 @@
+# The cold compile time of the 11 x 11 Digit chunk (121; bench_solve --compile-only, an empty
+# compilation cache each) with XLA's defaults and with IpmSolver compiler_options for LLVM's
+# parallel compilation of each program (PAR threads, default 4: the split driver's four
+# programs compile side by side on the 16 cores), one run after the other; then, with
+# LIB=1, the library queue of gpu/scale.sh (SKIPSOLVE, LIBSTREAM as set) in the time left.
+source benchmarks/gpu/env.sh || exit 1
+run_set() {  # name [--xla-option NAME=VALUE ...]
+  local name=$1; shift
+  rm -rf "/tmp/cc-$name"
+  HZDJAX_CACHE=/tmp/cc-$name timeout "$(left)" python3 benchmarks/bench_solve.py --robot digit \
+    --tol 1e-4 --compile-only "$@" --out "$OUT/compile-$name.json" > "$OUT/compile-$name.log" 2>&1
+  grep -h "compil\|Warning" "$OUT/compile-$name.log" | tail -n 6
+}
+run_set default
+run_set par --xla-option xla_gpu_force_compilation_parallelism=${PAR:-4}
+[ -n "$PAR2" ] && run_set par_llvm --xla-option xla_gpu_force_compilation_parallelism=${PAR:-4} \
+  --xla-option xla_gpu_enable_llvm_module_compilation_parallelism=true
+python3 - "$OUT" <<'PY'
+import json, sys, pathlib
+for f in sorted(pathlib.Path(sys.argv[1]).glob("compile-*.json")):
+    r = json.loads(f.read_text())
+    ct = {k: round(v, 1) for k, v in r["compile_times"].items() if isinstance(v, float)}
+    print(f"{f.stem:20s} {r['device']}  options {r.get('xla_options')}  {ct}")
+PY
+if [ -n "$LIB" ]; then BUDGET=$(( $(left) - 10 )) bash benchmarks/gpu/scale.sh; fi
