@@ -1,8 +1,10 @@
 # The cold compile time of the 11 x 11 Digit chunk (121; bench_solve --compile-only, an empty
-# compilation cache each) with XLA's defaults and with IpmSolver compiler_options for LLVM's
-# parallel compilation of each program (PAR threads, default 4: the split driver's four
-# programs compile side by side on the 16 cores), one run after the other; then, with
-# LIB=1, the library queue of gpu/scale.sh (SKIPSOLVE, LIBSTREAM as set) in the time left.
+# compilation cache each) under IpmSolver compiler_options, one run after the other (a clean
+# machine each): XLA's defaults; autotuning off (every program: the autotuner times its
+# candidates on the one card, which concurrent compilations share); LLVM's parallel
+# compilation of each program (PAR threads, default 4: the split driver's four programs
+# compile side by side on the 16 cores). Then, with LIB=1, the library queue of
+# gpu/scale.sh (SKIPSOLVE, LIBSTREAM as set) in the time left.
 source benchmarks/gpu/env.sh || exit 1
 run_set() {  # name [--xla-option NAME=VALUE ...]
   local name=$1; shift
@@ -12,6 +14,7 @@ run_set() {  # name [--xla-option NAME=VALUE ...]
   grep -h "compil\|Warning" "$OUT/compile-$name.log" | tail -n 6
 }
 run_set default
+run_set autotune0 --xla-option xla_gpu_autotune_level=0
 run_set par --xla-option xla_gpu_force_compilation_parallelism=${PAR:-4}
 [ -n "$PAR2" ] && run_set par_llvm --xla-option xla_gpu_force_compilation_parallelism=${PAR:-4} \
   --xla-option xla_gpu_enable_llvm_module_compilation_parallelism=true
