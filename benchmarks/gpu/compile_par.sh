@@ -3,7 +3,7 @@
 # machine each): XLA's defaults; autotuning off (every program: the autotuner times its
 # candidates on the one card, which concurrent compilations share); LLVM's parallel
 # compilation of each program (PAR threads, default 4: the split driver's four programs
-# compile side by side on the 16 cores). Then, with LIB=1, the library queue of
+# compile side by side on the 16 cores); SETS: which (default: those three). Then, with LIB=1, the library queue of
 # gpu/scale.sh (SKIPSOLVE, LIBSTREAM as set) in the time left.
 source benchmarks/gpu/env.sh || exit 1
 run_set() {  # name [--xla-option NAME=VALUE ...]
@@ -13,11 +13,16 @@ run_set() {  # name [--xla-option NAME=VALUE ...]
     --tol 1e-4 --compile-only "$@" --out "$OUT/compile-$name.json" > "$OUT/compile-$name.log" 2>&1
   grep -h "compil\|Warning" "$OUT/compile-$name.log" | tail -n 6
 }
-run_set default
-run_set autotune0 --xla-option xla_gpu_autotune_level=0
-run_set par --xla-option xla_gpu_force_compilation_parallelism=${PAR:-4}
-[ -n "$PAR2" ] && run_set par_llvm --xla-option xla_gpu_force_compilation_parallelism=${PAR:-4} \
-  --xla-option xla_gpu_enable_llvm_module_compilation_parallelism=true
+for set in ${SETS:-default autotune0 par}; do  # each only with ~100 s of the budget left
+  [ "$(left)" -lt 100 ] && break
+  case $set in
+    default) run_set default ;;
+    autotune0) run_set autotune0 --xla-option xla_gpu_autotune_level=0 ;;
+    par) run_set par --xla-option xla_gpu_force_compilation_parallelism=${PAR:-4} ;;
+    par_llvm) run_set par_llvm --xla-option xla_gpu_force_compilation_parallelism=${PAR:-4} \
+      --xla-option xla_gpu_enable_llvm_module_compilation_parallelism=true ;;
+  esac
+done
 python3 - "$OUT" <<'PY'
 import json, sys, pathlib
 for f in sorted(pathlib.Path(sys.argv[1]).glob("compile-*.json")):
