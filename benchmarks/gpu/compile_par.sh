@@ -3,8 +3,10 @@
 # machine each): XLA's defaults; autotuning off (every program: the autotuner times its
 # candidates on the one card, which concurrent compilations share); LLVM's parallel
 # compilation of each program (PAR threads, default 4: the split driver's four programs
-# compile side by side on the 16 cores); SETS: which (default: those three). Then, with LIB=1, the library queue of
-# gpu/scale.sh (SKIPSOLVE, LIBSTREAM as set) in the time left.
+# compile side by side on the 16 cores); SETS: which (default: those three). Then, with
+# LIB=1, the library queue of gpu/scale.sh (SKIPSOLVE, LIBSTREAM as set) in the time left.
+# Two sets may run at once in two calls of this script (after env.sh has installed the
+# wheels): the default's autotuning is then the only process on the card.
 source benchmarks/gpu/env.sh || exit 1
 run_set() {  # name [--xla-option NAME=VALUE ...]
   local name=$1; shift
