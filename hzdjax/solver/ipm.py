@@ -662,7 +662,8 @@ class IpmSolver:
     chunks are padded to a multiple of the device count. A point's answer does not depend on
     the batch it is solved in, so the result equals the one-device run's.
 
-    ``compiler_options`` (split driver): XLA options for its programs' compilation (a dict
+    ``compiler_options`` (split driver; the one-program driver's solve is a jit call, which
+    takes none): XLA options for its programs' compilation (a dict
     of XLA debug options, e.g. ``{"xla_gpu_force_compilation_parallelism": 4}``; one this
     jaxlib does not know: compiled without any, :func:`_compile`); the tail's add
     ``TAIL_COMPILER_OPTIONS``."""
@@ -932,9 +933,8 @@ class IpmSolver:
         lo_start = start.lower(Z0, P)
         lo_run = run.lower(lo_start.out_info, P, jnp.asarray(0, jnp.int32))
         t_lower = time.perf_counter() - t0
-        _compile(lo_start, self.compiler_options)
-        # jit's cache is not AOT's: the solve reads the persistent cache
-        _compile(lo_run, self.compiler_options)
+        lo_start.compile()  # no compiler_options: the solve's jit must find these programs
+        lo_run.compile()  # jit's cache is not AOT's: the solve reads the persistent cache
         return {"lower_s": t_lower, "compile_s": time.perf_counter() - t0}
 
     def chunk_size(self, chunk: int) -> int:
