@@ -663,9 +663,9 @@ class IpmSolver:
     the batch it is solved in, so the result equals the one-device run's.
 
     ``compiler_options`` (split driver; the one-program driver's solve is a jit call, which
-    takes none): XLA options for its programs' compilation (a dict
-    of XLA debug options, e.g. ``{"xla_gpu_force_compilation_parallelism": 4}``; one this
-    jaxlib does not know: compiled without any, :func:`_compile`); the tail's add
+    takes none): XLA options for its programs' compilation (a dict of XLA debug options,
+    e.g. ``{"xla_gpu_force_compilation_parallelism": 4}``; one this jaxlib does not know:
+    compiled without any, with a RuntimeWarning, :func:`_compile`); the tail's add
     ``TAIL_COMPILER_OPTIONS``."""
 
     def __init__(self, nlp: StageNLP, p_example=None, options: IpmOptions = IpmOptions(),

@@ -227,7 +227,8 @@ def _what_it_computes(d: dict) -> dict:
 
 
 def sweep_key(cfg: SweepConfig) -> str:
-    """Hash of the resolved config less its output folder (identifies a sweep's chunks)."""
+    """Hash of what the resolved config computes (:func:`_what_it_computes`: less its
+    output folder, devices and solver.stream); identifies a sweep's chunks."""
     d = _what_it_computes(cfg.dump())
     return hashlib.sha256(yaml.safe_dump(d, sort_keys=True).encode()).hexdigest()[:16]
 
