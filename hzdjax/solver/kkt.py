@@ -24,6 +24,7 @@ Notation:
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -102,12 +103,65 @@ def _final_block(nlp: StageNLP, blk: StageBlocks, dgd, dbd) -> jnp.ndarray:
     return G + jnp.diag(jnp.concatenate([dgd, -dbd]))
 
 
+@functools.cache
+def _index_along(axis: int):
+    """``a[k]`` along ``axis`` (k a traced scalar), batched as a dynamic slice.
+
+    jax batches ``dynamic_index_in_dim`` over a batched array as a gather whose indexed
+    dimension is not the leading one, and XLA's GPU compiler canonicalises such a gather by
+    first transposing the whole operand (H and Jc: 17 MB a Digit gait, at the solver's
+    peak, measured on an H200 with jaxlib 0.11.2). Under ``vmap`` with the index the same
+    for the whole batch (the stage loops' k), this stays a dynamic slice one axis further
+    in, which reads the slice in place."""
+
+    @jax.custom_batching.custom_vmap
+    def index(a, k):
+        return jax.lax.dynamic_index_in_dim(a, k, axis, keepdims=False)
+
+    @index.def_vmap
+    def _(axis_size, in_batched, a, k):
+        a_b, k_b = in_batched
+        if k_b:  # an index per point: the gather
+            a = a if a_b else jnp.broadcast_to(a, (axis_size, *a.shape))
+            fn = jax.vmap(lambda a, k: jax.lax.dynamic_index_in_dim(a, k, axis, keepdims=False))
+            return fn(a, k), True
+        if not a_b:
+            return index(a, k), False
+        return _index_along(axis + 1)(a, k), True  # batch axis first (custom_vmap's)
+
+    return index
+
+
+@functools.cache
+def _update_along(axis: int):
+    """``a`` with ``a[k]`` along ``axis`` replaced by ``x`` (k a traced scalar), batched as
+    a dynamic update slice (:func:`_index_along`'s counterpart: jax batches it as a
+    scatter)."""
+
+    @jax.custom_batching.custom_vmap
+    def update(a, x, k):
+        return jax.lax.dynamic_update_index_in_dim(a, x, k, axis)
+
+    @update.def_vmap
+    def _(axis_size, in_batched, a, x, k):
+        a_b, x_b, k_b = in_batched
+        if not (a_b or x_b or k_b):
+            return update(a, x, k), False
+        a = a if a_b else jnp.broadcast_to(a, (axis_size, *a.shape))
+        x = x if x_b else jnp.broadcast_to(x, (axis_size, *x.shape))
+        if k_b:  # an index per point: the scatter
+            fn = jax.vmap(lambda a, x, k: jax.lax.dynamic_update_index_in_dim(a, x, k, axis))
+            return fn(a, x, k), True
+        return _update_along(axis + 1)(a, x, k), True
+
+    return update
+
+
 def _stage(blk: StageBlocks, k):
-    """Stage k's derivative blocks (H_k, Jc_k), indexed in place: as scanned inputs, a
-    vmapped batch's H and Jc (batch-major) would first be copied whole into stage-major
-    order (17 MB a Digit gait, at the solver's peak)."""
-    Hk = jax.lax.dynamic_index_in_dim(blk.H, k, 0, keepdims=False)
-    return Hk, jax.lax.dynamic_index_in_dim(blk.Jc, k, 0, keepdims=False)
+    """Stage k's derivative blocks (H_k, Jc_k), indexed in place (:func:`_index_along`): as
+    scanned inputs, a vmapped batch's H and Jc (batch-major) would first be copied whole
+    into stage-major order."""
+    return _index_along(0)(blk.H, k), _index_along(0)(blk.Jc, k)
 
 
 def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
@@ -132,7 +186,7 @@ def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
 def _prev_link(nlp: StageNLP, blk: StageBlocks, k):
     """The previous stage's link-link and link-theta blocks of H (zero for k = 0)."""
     nx, nl, nt = nlp.nx, nlp.nlink, nlp.ntheta
-    Hp = jax.lax.dynamic_index_in_dim(blk.H, jnp.maximum(k - 1, 0), 0, keepdims=False)
+    Hp = _index_along(0)(blk.H, jnp.maximum(k - 1, 0))
     Hp = jnp.where(k > 0, Hp[nx : nx + nl], 0.0)
     return Hp[:, nx : nx + nl], Hp[:, nx + nl : nx + nl + nt]
 
@@ -172,8 +226,10 @@ def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia: bool = Fa
     G0 = _final_block(nlp, blk, dgd, dbd)
     nG = G0.shape[0]
 
+    put = _update_along(0)
+
     def body(carry, inp):
-        fill_A, fill_E, G = carry
+        fill_A, fill_E, G, stacks = carry
         dx, dy, k = inp
         Hk, Jk = _stage(blk, k)
         A, C, E = _stage_kkt(nlp, blk, Hk, Jk, dx, dy, k)
@@ -182,14 +238,20 @@ def factor(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia: bool = Fa
         lu, piv = jsl.lu_factor(S)
         X = jsl.lu_solve((lu, piv), jnp.concatenate([C, E], 1))
         XC, XE = X[:, :nl], X[:, nl:]
+        stacks = tuple(put(a, x, k) for a, x in zip(stacks, (lu, piv, fill_E), strict=True))
         # the next pivot's link block and coupling; the final block
-        carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE)
-        return carry, (lu, piv, fill_E, _negatives(S) if inertia else jnp.asarray(0))
+        carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE, stacks)
+        return carry, _negatives(S) if inertia else jnp.asarray(0)
 
-    dt = G0.dtype
-    init = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt), G0)
+    # the factor's stacks are written in place in the loop's carry (batch-major under vmap,
+    # as the solves read them: as the scan's outputs they would be stage-major, and copied
+    # whole into batch-major order and back, 2 x 13.6 MB a Digit gait)
+    dt, nb = G0.dtype, nx + ncs
+    stacks = (jnp.zeros((K, nb, nb), dt), jnp.zeros((K, nb), jnp.int32),
+              jnp.zeros((K, nl, nG), dt))  # fmt: skip
+    init = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt), G0, stacks)
     xs = (dxd, dyd, jnp.arange(K))
-    (_, _, G), (lu, piv, fill, neg) = jax.lax.scan(body, init, xs)
+    (_, _, G, (lu, piv, fill)), neg = jax.lax.scan(body, init, xs)
     G_lu, G_piv = jsl.lu_factor(G)
     neg = neg.sum() + _negatives(G) if inertia else jnp.asarray(-1)
     return Factor(lu, piv, fill, G_lu, G_piv, neg)
@@ -218,25 +280,29 @@ def solve(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray) -> jnp.n
     R = jnp.concatenate([rz[: K * nx].reshape(K, nx), ry[: K * ncs].reshape(K, ncs)], 1)
     rG = jnp.concatenate([rz[K * nx :], ry[K * ncs :]])
 
+    def stage(k):  # the factor's stage k, read in place (see factor)
+        lu, piv, fill = (_index_along(0)(a, k) for a in fac[:3])
+        return (lu, piv), _solve_couplings(nlp, blk, fill, k)
+
     def fwd(carry, inp):
         fill_r, rG = carry
-        lu, piv, fill, rk, k = inp
-        C, E = _solve_couplings(nlp, blk, fill, k)
+        rk, k = inp
+        lp, (C, E) = stage(k)
         rk = rk.at[:nl].add(fill_r)
-        xr = jsl.lu_solve((lu, piv), rk)
+        xr = jsl.lu_solve(lp, rk)
         return (-C.T @ xr, rG - E.T @ xr), rk
 
     ks = jnp.arange(K)
-    (_, rG), Rm = jax.lax.scan(fwd, (jnp.zeros(nl, r.dtype), rG), (*fac[:3], R, ks))
+    (_, rG), Rm = jax.lax.scan(fwd, (jnp.zeros(nl, r.dtype), rG), (R, ks))
     uG = jsl.lu_solve((fac.G_lu, fac.G_piv), rG)
 
     def bwd(u_next_link, inp):
-        lu, piv, fill, rk, k = inp
-        C, E = _solve_couplings(nlp, blk, fill, k)
-        uk = jsl.lu_solve((lu, piv), rk - C @ u_next_link - E @ uG)
+        rk, k = inp
+        lp, (C, E) = stage(k)
+        uk = jsl.lu_solve(lp, rk - C @ u_next_link - E @ uG)
         return uk[:nl], uk
 
-    _, U = jax.lax.scan(bwd, jnp.zeros(nl, r.dtype), (*fac[:3], Rm, ks), reverse=True)
+    _, U = jax.lax.scan(bwd, jnp.zeros(nl, r.dtype), (Rm, ks), reverse=True)
     dz = jnp.concatenate([U[:, :nx].reshape(-1), uG[: nlp.ng]])
     dy = jnp.concatenate([U[:, nx:].reshape(-1), uG[nlp.ng :]])
     return jnp.concatenate([dz, dy])
