@@ -240,6 +240,38 @@ def test_kkt_solve_matches_dense(prob, batch):
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
 
 
+def test_stage_index_batches_as_dynamic_slice():
+    """kkt._index_along / _update_along (the stage loops' H[k], Jc[k] and factor stacks):
+    under vmap, nested or not, with the index shared or per point, the plain dynamic
+    index / update's values point by point; with the index shared by the batch the lowered
+    program slices in place (no gather or scatter: XLA's GPU compiler copies a gather's
+    whole operand first, benchmarks/README.md)."""
+    rng = np.random.default_rng(0)
+    A = jnp.asarray(rng.normal(size=(3, 4, 5, 2)))  # (batch, stage, ...)
+    X = jnp.asarray(rng.normal(size=(3, 5, 2)))
+    ks = jnp.asarray([2, 0, 3])
+    idx, put = kkt._index_along(0), kkt._update_along(0)
+
+    def loop(a, x):  # a scan over stages, as the factor's
+        def body(c, k):
+            return put(c, x * k, k), idx(a, k).sum()
+
+        return jax.lax.scan(body, jnp.zeros_like(a), jnp.arange(a.shape[0]))
+
+    got = jax.jit(jax.vmap(loop))(A, X)
+    for b in range(3):
+        want = (jnp.stack([X[b] * k for k in range(4)]), A[b].sum((1, 2)))
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g[b], w)
+    nested = jax.vmap(jax.vmap(lambda a, k: idx(a, k), (None, 0)), (0, None))(A, ks)
+    np.testing.assert_array_equal(nested, A[:, ks])  # per-point index: the gather
+    np.testing.assert_array_equal(jax.vmap(idx, (None, 0))(A[0], ks), A[0][ks])
+    np.testing.assert_array_equal(jax.vmap(put)(A, X, ks)[1, 0], X[1])  # ks[1] = 0
+    np.testing.assert_array_equal(jax.vmap(put, (0, None, None))(A, X[0], 1)[2, 1], X[0])
+    text = jax.jit(jax.vmap(jax.vmap(loop, (None, 0)), (0, None))).lower(A, X).as_text()
+    assert "dynamic_slice" in text and "gather" not in text and "scatter" not in text
+
+
 def test_kkt_inertia_matches_dense(prob, batch):
     """The negative eigenvalues counted by the factorisation (Schur pivots) are the dense
     KKT matrix's, with the Hessian as it is (indefinite at a random y) and shifted."""

@@ -391,6 +391,22 @@ def test_continuation_is_resume_safe(tmp_path, monkeypatch):
     assert list(lib.table["status"]) == ["converged"] * 2
 
 
+@pytest.mark.parametrize(
+    ("solver", "warm", "stream"),
+    [({"backend": "jax"}, "generic", True), ({"backend": "ipopt"}, "generic", False),
+     ({"backend": "jax"}, "continuation", False),
+     ({"backend": "jax", "stream": False}, "generic", False)],
+)  # fmt: skip
+def test_stream_default_resolved(tmp_path, solver, warm, stream):
+    """solver.stream left out: on in the resolved config where it applies (jax backend,
+    generic warm starts), off elsewhere; given, kept."""
+    from hzdjax.sweep.config import TARGETS, load_config, resolve_config
+
+    cfg = load_config(_write(tmp_path / "s.yaml", _cfg(solver=solver, warm_start=warm)))
+    defaults = {**dict.fromkeys(TARGETS, 0.1), "friction": 0.7, "objective_scale": 1e3}
+    assert resolve_config(cfg, defaults).solver.stream is stream
+
+
 @pytest.mark.slow
 def test_stream_sweep_same_library_as_chunks(tmp_path):
     """jax backend, 2 x 2 grid in chunks of 2: with solver.stream (one batch of 2 slots
@@ -398,7 +414,7 @@ def test_stream_sweep_same_library_as_chunks(tmp_path):
     chunk-by-chunk run's; both chunks' checkpoints are written; a resume that finds one of
     them gone solves that chunk alone, to the same library, streamed or not (the setting
     does not change what a sweep computes: a resume may switch it)."""
-    cfg = _cfg(solver={"backend": "jax", "max_iter": 200}, chunk=2)
+    cfg = _cfg(solver={"backend": "jax", "max_iter": 200, "stream": False}, chunk=2)
     rc, a = _sweep(tmp_path, cfg, "chunks")
     assert rc == 0
     cfg_s = _cfg(solver={"backend": "jax", "max_iter": 200, "stream": True}, chunk=2)

@@ -146,8 +146,10 @@ class Solver(_Model):
     inertia: Literal["curvature", "inertia"] = "curvature"
     # jax: one batch of `chunk` slots kept full across the chunks, each slot taking the next
     # point as its own stops (IpmSolver.solve_stream), instead of chunk after chunk (each as
-    # long as its slowest point); checkpoints still per chunk; generic warm starts only
-    stream: StrictBool = False
+    # long as its slowest point); checkpoints still per chunk; generic warm starts only.
+    # Default (None): on where it applies (jax backend, generic warm starts), written so
+    # into the resolved config
+    stream: StrictBool | None = None
 
 
 class WarmStart(_Model):
@@ -461,7 +463,8 @@ def make_grid(cfg: SweepConfig) -> Grid:
 def resolve_config(cfg: SweepConfig, defaults: dict) -> SweepConfig:
     """``cfg`` with every default filled: the fixed targets not on the grid (``defaults``:
     target -> value), the friction coefficient (``defaults['friction']``), the solver's
-    objective scale (``defaults['objective_scale']``), the feet's least gap (3D robots,
+    objective scale (``defaults['objective_scale']``), ``solver.stream`` (on for the jax
+    backend with generic warm starts), the feet's least gap (3D robots,
     ``defaults['foot_gap']``), the continuation
     seed (the grid centre) and the output folder (absolute)."""
     d = cfg.dump()
@@ -472,6 +475,8 @@ def resolve_config(cfg: SweepConfig, defaults: dict) -> SweepConfig:
         d["friction"] = float(defaults["friction"])
     if d["solver"]["objective_scale"] is None:
         d["solver"]["objective_scale"] = float(defaults["objective_scale"])
+    if d["solver"].get("stream") is None:
+        d["solver"]["stream"] = cfg.solver.backend == "jax" and cfg.warm_start.mode == "generic"
     if d["limits"].get("foot_gap") is None and defaults.get("foot_gap") is not None:
         d["limits"]["foot_gap"] = float(defaults["foot_gap"])
     if d["warm_start"]["mode"] == "continuation" and "seed" not in d["warm_start"]:
