@@ -6,7 +6,8 @@
 #           repeat with the tail batch ready, the programs' memory analysis, and a
 #           16-process IPOPT pool on 16 of its points (issue 4's 30x line);
 #   lib:    sweeps/digit_library.yaml (1,331 gaits) in chunks of ${LIBCHUNK:-666} (issue 5);
-#           LIBSTREAM=1: with solver.stream (one batch of that many slots kept full).
+#           solver.stream as the config resolves it (on: one batch of that many slots kept
+#           full), or LIBSTREAM=true / false.
 # SKIPSOLVE=1: the library alone.
 source benchmarks/gpu/env.sh || exit 1
 mkdir -p runs
@@ -25,8 +26,8 @@ if [ ! -f runs/sc.pid ]; then
     t0=\$(date +%s)
     cfg=sweeps/digit_library.yaml
     if [ -n \"${LIBSTREAM}\" ]; then
-      sed 's/max_iter: 500}/max_iter: 500, stream: true}/' \$cfg > runs/lib-stream.yaml
-      grep -q 'stream: true' runs/lib-stream.yaml && cfg=runs/lib-stream.yaml
+      sed 's/max_iter: 500}/max_iter: 500, stream: ${LIBSTREAM}}/' \$cfg > runs/lib-stream.yaml
+      grep -q 'stream: ${LIBSTREAM}' runs/lib-stream.yaml && cfg=runs/lib-stream.yaml
     fi
     timeout 900 python3 -m hzdjax.cli sweep \$cfg --out runs/lib \
       --chunk ${LIBCHUNK:-666} > runs/sc-lib.log 2>&1; echo \"exit \$?\" >> runs/sc-lib.log
