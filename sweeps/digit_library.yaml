@@ -7,6 +7,6 @@ grid:
 collocation: {intervals: 10, scheme: hermite_simpson, degree: 5}
 cost: torque
 solver: {backend: jax, tol: 1.0e-4, max_iter: 500}   # optimality 1e-4 (as C-FROST); feasibility 1e-8
-chunk: 121
+chunk: 666   # streamed (solver.stream, the default): 666 slots kept full; ~46 GB on one GPU (H200 2026-12-24: 230.9 s)
 warm_start: generic
 output: runs/digit_library
