@@ -103,58 +103,53 @@ def _final_block(nlp: StageNLP, blk: StageBlocks, dgd, dbd) -> jnp.ndarray:
     return G + jnp.diag(jnp.concatenate([dgd, -dbd]))
 
 
+def _index_op(a, k, axis):
+    return jax.lax.dynamic_index_in_dim(a, k, axis, keepdims=False)
+
+
+def _update_op(a, x, k, axis):
+    return jax.lax.dynamic_update_index_in_dim(a, x, k, axis)
+
+
 @functools.cache
+def _along(op, axis: int):
+    """``op(*arrays, k, axis)`` (a dynamic index or update at a traced scalar k) batched as
+    itself one axis further in when k is the same for the whole batch.
+
+    jax batches ``dynamic_index_in_dim`` / ``dynamic_update_index_in_dim`` over batched
+    arrays as a gather / scatter indexed on a non-leading axis, and XLA's GPU compiler
+    canonicalises such a gather by first transposing the whole operand (H and Jc: 17 MB a
+    Digit gait, at the solver's peak, measured on an H200 with jaxlib 0.11.2). With an index
+    per point (k batched) it stays the gather / scatter."""
+
+    def f(*args):
+        return op(*args, axis)
+
+    fn = jax.custom_batching.custom_vmap(f)
+
+    @fn.def_vmap
+    def _(axis_size, in_batched, *args):
+        if not any(in_batched):
+            return fn(*args), False
+        k = args[-1]
+        arrays = [a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a)))
+                  for a, b in zip(args[:-1], in_batched[:-1], strict=True)]  # fmt: skip
+        if in_batched[-1]:
+            return jax.vmap(f)(*arrays, k), True
+        return _along(op, axis + 1)(*arrays, k), True  # custom_vmap's batch axis is first
+
+    return fn
+
+
 def _index_along(axis: int):
-    """``a[k]`` along ``axis`` (k a traced scalar), batched as a dynamic slice.
-
-    jax batches ``dynamic_index_in_dim`` over a batched array as a gather whose indexed
-    dimension is not the leading one, and XLA's GPU compiler canonicalises such a gather by
-    first transposing the whole operand (H and Jc: 17 MB a Digit gait, at the solver's
-    peak, measured on an H200 with jaxlib 0.11.2). Under ``vmap`` with the index the same
-    for the whole batch (the stage loops' k), this stays a dynamic slice one axis further
-    in, which reads the slice in place."""
-
-    @jax.custom_batching.custom_vmap
-    def index(a, k):
-        return jax.lax.dynamic_index_in_dim(a, k, axis, keepdims=False)
-
-    @index.def_vmap
-    def _(axis_size, in_batched, a, k):
-        a_b, k_b = in_batched
-        if k_b:  # an index per point: the gather
-            a = a if a_b else jnp.broadcast_to(a, (axis_size, *a.shape))
-            fn = jax.vmap(lambda a, k: jax.lax.dynamic_index_in_dim(a, k, axis, keepdims=False))
-            return fn(a, k), True
-        if not a_b:
-            return index(a, k), False
-        return _index_along(axis + 1)(a, k), True  # batch axis first (custom_vmap's)
-
-    return index
+    """``a[k]`` along ``axis``, read in place under vmap (:func:`_along`)."""
+    return _along(_index_op, axis)
 
 
-@functools.cache
 def _update_along(axis: int):
-    """``a`` with ``a[k]`` along ``axis`` replaced by ``x`` (k a traced scalar), batched as
-    a dynamic update slice (:func:`_index_along`'s counterpart: jax batches it as a
-    scatter)."""
-
-    @jax.custom_batching.custom_vmap
-    def update(a, x, k):
-        return jax.lax.dynamic_update_index_in_dim(a, x, k, axis)
-
-    @update.def_vmap
-    def _(axis_size, in_batched, a, x, k):
-        a_b, x_b, k_b = in_batched
-        if not (a_b or x_b or k_b):
-            return update(a, x, k), False
-        a = a if a_b else jnp.broadcast_to(a, (axis_size, *a.shape))
-        x = x if x_b else jnp.broadcast_to(x, (axis_size, *x.shape))
-        if k_b:  # an index per point: the scatter
-            fn = jax.vmap(lambda a, x, k: jax.lax.dynamic_update_index_in_dim(a, x, k, axis))
-            return fn(a, x, k), True
-        return _update_along(axis + 1)(a, x, k), True
-
-    return update
+    """``a`` with ``a[k]`` along ``axis`` replaced by ``x``, written in place under vmap
+    (:func:`_along`)."""
+    return _along(_update_op, axis)
 
 
 def _stage(blk: StageBlocks, k):
