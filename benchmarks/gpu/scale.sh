@@ -8,7 +8,7 @@
 #   lib:    sweeps/digit_library.yaml (1,331 gaits) in chunks of ${LIBCHUNK:-666} (issue 5);
 #           solver.stream as the config resolves it (on: one batch of that many slots kept
 #           full), or LIBSTREAM=true / false.
-# SKIPSOLVE=1: the library alone.
+# SKIPSOLVE=1: the library alone; SKIPLINALG=1: no linalg.
 source benchmarks/gpu/env.sh || exit 1
 mkdir -p runs
 if [ ! -f runs/sc.pid ]; then
@@ -17,8 +17,8 @@ if [ ! -f runs/sc.pid ]; then
   setsid nohup bash -c "
     export LD_LIBRARY_PATH=/tmp/ipopt/lib:\$LD_LIBRARY_PATH
     if [ -z \"${SKIPSOLVE}\" ]; then
-    timeout 120 python3 benchmarks/bench_linalg.py --batch 121 484 --out runs/sc-linalg.json \
-      > runs/sc-linalg.log 2>&1; echo \"exit \$?\" >> runs/sc-linalg.log
+    [ -z \"${SKIPLINALG}\" ] && { timeout 120 python3 benchmarks/bench_linalg.py --batch 121 484 \
+      --out runs/sc-linalg.json > runs/sc-linalg.log 2>&1; echo \"exit \$?\" >> runs/sc-linalg.log; }
     timeout 600 python3 benchmarks/bench_solve.py --robot digit --tol 1e-4 --max-iter 500 \
       --repeat --ipopt-procs 16 --ipopt-points 16 --ipopt-deadline ${IPD:-200} \
       --out runs/sc-solve.json > runs/sc-solve.log 2>&1; echo \"exit \$?\" >> runs/sc-solve.log
