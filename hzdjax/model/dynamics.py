@@ -16,9 +16,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from hzdjax.model import spatial as sp
-from hzdjax.model.kinematics import Kinematics, forward_kinematics, point_jacobian
+from hzdjax.model.kinematics import Kinematics, forward_kinematics
 from hzdjax.model.tree import FREE, HINGE, SLIDE, Model
 
 
@@ -106,13 +107,14 @@ def bias_motion(model: Model, kin: Kinematics, qvel: jnp.ndarray) -> BiasMotion:
     return BiasMotion(cvel, cacc - grav)
 
 
-def point_bias_acc(bm: BiasMotion, body: int, p_w: jnp.ndarray) -> jnp.ndarray:
+def point_bias_acc(bm: BiasMotion, body, p_w: jnp.ndarray) -> jnp.ndarray:
     """(6,) J-dot v of a world point p fixed on ``body``: [linear; angular] acceleration at
-    qacc = 0. a_p = a_O + alpha x p + w x v_p (classical acceleration of a body point)."""
+    qacc = 0 ((k, 6) for k bodies (k,) and points (k, 3)). a_p = a_O + alpha x p + w x v_p
+    (classical acceleration of a body point)."""
     w, vO = bm.cvel[body, :3], bm.cvel[body, 3:]
     al, aO = bm.cacc[body, :3], bm.cacc[body, 3:]
     v_p = vO + jnp.cross(w, p_w)
-    return jnp.concatenate([aO + jnp.cross(al, p_w) + jnp.cross(w, v_p), al])
+    return jnp.concatenate([aO + jnp.cross(al, p_w) + jnp.cross(w, v_p), al], -1)
 
 
 def point_velocity(bm: BiasMotion, body: int, p_w: jnp.ndarray) -> jnp.ndarray:
@@ -207,47 +209,95 @@ def loop_closures(model: Model, qpos: jnp.ndarray) -> LoopState:
     return loops_from_kinematics(model, kin)
 
 
+class _LoopIndex(NamedTuple):
+    """Static arrays of a model's loops, all loops at once (L = number of loops)."""
+
+    body1: np.ndarray  # (L,)
+    body2: np.ndarray  # (L,)
+    anchor1: np.ndarray  # (L, 3) body frames
+    anchor2: np.ndarray  # (L, 3)
+    length: np.ndarray  # (L,) distance loops' lengths (0 for connect)
+    conn: np.ndarray  # connect loops' ids
+    dist: np.ndarray  # distance loops' ids
+    order: np.ndarray | None  # rows [connect loops' 3 each, distance loops' 1 each] -> loop
+    # order; None where that is already the loop order (loops of one kind)
+
+
+def _loop_index(model: Model) -> _LoopIndex:
+    lps = model.loops
+    kinds = np.array([lp.kind for lp in lps])
+    conn, dist = np.flatnonzero(kinds == "connect"), np.flatnonzero(kinds != "connect")
+    first = np.cumsum([0] + [3 if k == "connect" else 1 for k in kinds])  # each loop's row
+    rows = np.concatenate([first[i] + np.arange(3) for i in conn] + [first[dist]]).astype(int)
+    order = None if (rows == np.arange(len(rows))).all() else np.argsort(rows)
+    return _LoopIndex(
+        body1=np.array([lp.body1 for lp in lps], int),
+        body2=np.array([lp.body2 for lp in lps], int),
+        anchor1=np.array([lp.anchor1 for lp in lps], float).reshape(-1, 3),
+        anchor2=np.array([lp.anchor2 for lp in lps], float).reshape(-1, 3),
+        length=np.array([0.0 if lp.kind == "connect" else lp.length for lp in lps]),
+        conn=conn, dist=dist, order=order,
+    )  # fmt: skip
+
+
+def _loop_points(model: Model, kin: Kinematics, li: _LoopIndex):
+    """(L, 3) world positions of the loops' two anchors."""
+    dt = kin.x_pos.dtype
+    p1 = kin.x_pos[li.body1] + sp.mat3vec(kin.x_mat[li.body1], jnp.asarray(li.anchor1, dt))
+    p2 = kin.x_pos[li.body2] + sp.mat3vec(kin.x_mat[li.body2], jnp.asarray(li.anchor2, dt))
+    return p1, p2
+
+
+def _by_kind(li: _LoopIndex, conn_rows, dist_rows):
+    """Stack the connect loops' rows (Lc, 3, ...) and the distance loops' (Ld, ...) into
+    loop order (nr, ...)."""
+    out = jnp.concatenate([conn_rows.reshape(-1, *conn_rows.shape[2:]), dist_rows])
+    return out if li.order is None else out[li.order]
+
+
 @sp.full_precision
 def loops_from_kinematics(model: Model, kin: Kinematics) -> LoopState:
-    """Loop closures from a forward-kinematics result (model already in kin's dtype)."""
+    """Loop closures from a forward-kinematics result (model already in kin's dtype): all
+    loops at once (one traced computation for any number of loops: small programs and
+    derivatives)."""
     dt = kin.cdof.dtype
-    res, jac = [], []
-    for lp in model.loops:
-        p1 = kin.x_pos[lp.body1] + kin.x_mat[lp.body1] @ jnp.asarray(lp.anchor1, dt)
-        p2 = kin.x_pos[lp.body2] + kin.x_mat[lp.body2] @ jnp.asarray(lp.anchor2, dt)
-        J = (
-            point_jacobian(model, kin, lp.body1, p1)[:3]
-            - point_jacobian(model, kin, lp.body2, p2)[:3]
-        )
-        d = p1 - p2
-        if lp.kind == "connect":
-            res.append(d)
-            jac.append(J)
-        else:
-            n = jnp.linalg.norm(d)
-            res.append((n - lp.length)[None])
-            jac.append((d / n) @ J[None])
-    if not res:
+    if not model.loops:
         return LoopState(jnp.zeros(0, dt), jnp.zeros((0, model.nv), dt))
-    return LoopState(jnp.concatenate(res), jnp.concatenate(jac, 0))
+    li = _loop_index(model)
+    p1, p2 = _loop_points(model, kin, li)
+    # linear rows of the two points' Jacobians (L, 3, nv): v_p = v_O + w x p over the dofs
+    # moving each body (point_jacobian, vectorised over the loops)
+    ang, lin = kin.cdof[:, :3], kin.cdof[:, 3:]
+    bd = jnp.asarray(model.masks.body_dof, dt)
+
+    def jacp(b, pt):
+        return jnp.swapaxes((lin + jnp.cross(ang, pt[:, None, :])) * bd[b][:, :, None], 1, 2)
+
+    J = jacp(li.body1, p1) - jacp(li.body2, p2)
+    d = p1 - p2
+    dd, Jd = d[li.dist], J[li.dist]
+    n = jnp.linalg.norm(dd, axis=-1)
+    r_dist = n - jnp.asarray(li.length[li.dist], dt)
+    J_dist = jnp.sum((dd / n[:, None])[:, :, None] * Jd, 1)
+    return LoopState(_by_kind(li, d[li.conn], r_dist), _by_kind(li, J[li.conn], J_dist))
 
 
 @sp.full_precision
 def loops_bias_acc(model: Model, kin: Kinematics, bm: BiasMotion) -> jnp.ndarray:
-    """(nr,) J-dot v of the loop closures (same row order as :func:`loop_closures`)."""
+    """(nr,) J-dot v of the loop closures (same row order as :func:`loop_closures`), all
+    loops at once."""
     dt = kin.cdof.dtype
-    out = []
-    for lp in model.loops:
-        p1 = kin.x_pos[lp.body1] + kin.x_mat[lp.body1] @ jnp.asarray(lp.anchor1, dt)
-        p2 = kin.x_pos[lp.body2] + kin.x_mat[lp.body2] @ jnp.asarray(lp.anchor2, dt)
-        a = point_bias_acc(bm, lp.body1, p1)[:3] - point_bias_acc(bm, lp.body2, p2)[:3]
-        if lp.kind == "connect":
-            out.append(a)
-            continue
-        # r = |d| - L:  d/dt (d^ . d_dot) = d^ . d_ddot + (|d_dot|^2 - (d^ . d_dot)^2) / |d|
-        d = p1 - p2
-        dd = point_velocity(bm, lp.body1, p1) - point_velocity(bm, lp.body2, p2)
-        n = jnp.linalg.norm(d)
-        dh = d / n
-        out.append((dh @ a + (dd @ dd - (dh @ dd) ** 2) / n)[None])
-    return jnp.concatenate(out) if out else jnp.zeros(0, dt)
+    if not model.loops:
+        return jnp.zeros(0, dt)
+    li = _loop_index(model)
+    p1, p2 = _loop_points(model, kin, li)
+    a = point_bias_acc(bm, li.body1, p1)[:, :3] - point_bias_acc(bm, li.body2, p2)[:, :3]
+    # r = |d| - L:  d/dt (d^ . d_dot) = d^ . d_ddot + (|d_dot|^2 - (d^ . d_dot)^2) / |d|
+    k = li.dist
+    d = (p1 - p2)[k]
+    dd = point_velocity(bm, li.body1[k], p1[k]) - point_velocity(bm, li.body2[k], p2[k])
+    n = jnp.linalg.norm(d, axis=-1)
+    dh = d / n[:, None]
+    hd = jnp.sum(dh * dd, -1)
+    a_dist = jnp.sum(dh * a[k], -1) + (jnp.sum(dd * dd, -1) - hd**2) / n
+    return _by_kind(li, a[li.conn], a_dist)

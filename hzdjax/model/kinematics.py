@@ -32,9 +32,10 @@ class Kinematics(NamedTuple):
 class _Nodes(NamedTuple):
     """Static "joint nodes": each body becomes a chain of one node per joint, so that every
     node carries exactly one joint; a body without joints is a *fixed* node, welded to the
-    nearest jointed ancestor with a constant offset. Forward kinematics composes the jointed
-    nodes level by level (vectorised within a level, grouped by joint type), which keeps the
-    traced program small: short compile times, also for its second derivatives.
+    nearest jointed ancestor with a constant offset. Forward kinematics computes the joint
+    motions grouped by joint type and composes the nodes' transforms by pointer jumping
+    (:func:`_compose_to_root`), which keeps the traced program small: short compile times,
+    also for its second derivatives.
 
     Offsets (R_off, p_off): a node's frame before its joint, in its parent node's frame.
     """
@@ -42,7 +43,6 @@ class _Nodes(NamedTuple):
     parent: np.ndarray  # (nn,) parent node (jointed nodes; 0 = world)
     jnt: np.ndarray  # (nn,) joint of the node
     off_chain: tuple  # per node: bodies whose (pos, quat) compose into its offset
-    levels: tuple  # jointed node ids by depth
     groups: dict  # joint type -> node ids of that type
     perm: np.ndarray  # concatenated type groups -> node order
     body_node: np.ndarray  # (nbody,) node whose frame is the body frame (-1: fixed body)
@@ -60,7 +60,7 @@ def _nodes(model: Model) -> _Nodes:
     key = (model.body_parent, model.body_jnts, model.jnt_type, model.dof_jnt)
     if key in _NODE_CACHE:
         return _NODE_CACHE[key]
-    parent, jnt, chain, depth = [0], [-1], [()], [0]
+    parent, jnt, chain = [0], [-1], [()]
     body_ref = {0: (0, ())}  # body -> (node, chain of body offsets from that node)
     body_node = np.full(model.nbody, -1)
     body_node[0] = 0
@@ -77,19 +77,17 @@ def _nodes(model: Model) -> _Nodes:
             parent.append(prev)
             jnt.append(j)
             chain.append(ch)
-            depth.append(depth[prev] + 1)
             prev, ch = len(parent) - 1, ()
         body_ref[b] = (prev, ())
         body_node[b] = prev
-    depth, jnt = np.array(depth), np.array(jnt)
+    jnt = np.array(jnt)
     jt = np.array([model.jnt_type[j] if j >= 0 else -1 for j in jnt])
-    levels = tuple(np.flatnonzero(depth == d) for d in range(1, depth.max() + 1))
     groups = {t: np.flatnonzero(jt == t) for t in (HINGE, SLIDE, BALL, FREE)}
     order = np.concatenate([np.array([0])] + [groups[t] for t in (HINGE, SLIDE, BALL, FREE)])
     fixed = [b for b in range(1, model.nbody) if body_node[b] < 0]
     node_of_jnt = {int(j): n for n, j in enumerate(jnt) if j >= 0}
     out = _Nodes(
-        parent=np.array(parent), jnt=jnt, off_chain=tuple(chain), levels=levels, groups=groups,
+        parent=np.array(parent), jnt=jnt, off_chain=tuple(chain), groups=groups,
         perm=np.argsort(order), body_node=body_node, fixed_body=np.array(fixed, int),
         fixed_node=np.array([body_ref[b][0] for b in fixed], int),
         fixed_chain=tuple(body_ref[b][1] for b in fixed),
@@ -159,6 +157,24 @@ def _local_transforms(model: Model, nd: _Nodes, qpos):
     return jnp.concatenate(Rs)[nd.perm], jnp.concatenate(ps)[nd.perm]
 
 
+def _compose_to_root(parent: np.ndarray, R, p):
+    """World frames of every node from each node's frame in its parent's, ``(R, p)``
+    (node 0 the world, its transform the identity), by pointer jumping: each step composes
+    every node's transform with that of its ancestor 2^k levels up, so ceil(log2(depth))
+    steps over all nodes at once reach the root, where composing level by level takes one
+    step per depth level (13 on Digit against 4 here). The traced program, and its
+    derivatives' (most of a Hessian's compile time), shrink with the step count; the
+    products associate differently, so frames agree with the level-by-level ones to
+    rounding."""
+    anc = np.asarray(parent).copy()
+    anc[0] = 0
+    while np.any(anc != 0):
+        Ra = R[anc]
+        R, p = sp.mat3mul(Ra, R), p[anc] + sp.mat3vec(Ra, p)
+        anc = anc[anc]
+    return R, p
+
+
 @sp.full_precision
 def forward_kinematics(model: Model, qpos: jnp.ndarray) -> Kinematics:
     """Body poses and motion subspaces for one configuration ``qpos`` (nq,)."""
@@ -170,13 +186,7 @@ def forward_kinematics(model: Model, qpos: jnp.ndarray) -> Kinematics:
     R_off, p_off = _chain_offsets(nd.off_chain, R_b, p_b)
     R_node = sp.mat3mul(R_off, R_loc)  # node frame in its parent node's frame
     p_node = p_off + sp.mat3vec(R_off, p_loc)
-    nn = len(nd.parent)
-    R = jnp.zeros((nn, 3, 3), dt).at[0].set(jnp.eye(3, dtype=dt))
-    p = jnp.zeros((nn, 3), dt)
-    for lv in nd.levels:  # compose down the tree, one vectorised step per depth level
-        par = nd.parent[lv]
-        R = R.at[lv].set(sp.mat3mul(R[par], R_node[lv]))
-        p = p.at[lv].set(p[par] + sp.mat3vec(R[par], p_node[lv]))
+    R, p = _compose_to_root(nd.parent, R_node, p_node)
     x_mat = jnp.zeros((model.nbody, 3, 3), dt)
     x_pos = jnp.zeros((model.nbody, 3), dt)
     jb = np.flatnonzero(nd.body_node >= 0)
