@@ -1,7 +1,7 @@
 """Compile and run time of a gait NLP's node derivatives, by how they are differentiated.
 
     python benchmarks/bench_node_derivs.py [--robot digit] [--batch 4] [--modes hess revfwd]
-        [--check] [--out F.json]
+        [--check] [--ops] [--out F.json]
 
 The split driver's node-derivative program (``GaitProblem._node_blocks``, the first of
 ``StageNLP.blocks_pre``) is most of the solver's XLA compilation, and on a GPU its compile is
@@ -19,6 +19,10 @@ compilation cache, each variant of that program's work for every node of a batch
   y . (J v) (reverse over forward), every tangent at once.
 
 ``--check``: the Hessians and Jacobians of every variant against ``hess``'s at the point.
+``--ops``: also count each variant's StableHLO operations, by the hzdjax source line they
+come from (the lowered text with its locations): the table's ``ops`` column and, in the
+JSON, the lines with the most (how the 2026-12-24 pointer-jumping kinematics and vectorised
+loop closures were found: benchmarks/README.md).
 Each variant compiles in a process of its own (one core each: XLA compiles a program on
 one). Prints a table, writes JSON.
 """
@@ -36,7 +40,38 @@ import time
 MODES = ("primal", "jac", "grad", "hess", "hess0", "revfwd")
 
 
-def one(robot: str, batch: int, mode: str, chunk: int, check: str | None) -> dict:
+def ops_by_line(text: str, top: int = 15) -> tuple[int, list]:
+    """(number of operations, [(hzdjax file:line, operations)] most first) of a lowered
+    program's StableHLO text with its debug locations (``as_text(debug_info=True)``): each
+    operation goes to the innermost hzdjax frame of its location ("?" where it has none:
+    jax's own, constants, helpers outlined as functions)."""
+    import collections
+    import re
+
+    locs = dict(re.findall(r"^#(loc\d+) = loc\((.*)\)$", text, re.M))
+
+    def hzdjax_line(ref: str, depth: int = 0) -> str | None:
+        s = locs.get(ref, "")
+        hit = re.search(r'"[^"]*hzdjax/([^"]+)":(\d+)', s)
+        if hit:
+            return f"{hit.group(1)}:{hit.group(2)}"
+        for sub in re.findall(r"#(loc\d+)", s) if depth < 30 else ():
+            found = hzdjax_line(sub, depth + 1)
+            if found:
+                return found
+        return None
+
+    count, n = collections.Counter(), 0
+    for line in text.splitlines():
+        if not re.search(r'= "?(stablehlo|chlo)\.\w+', line):
+            continue
+        n += 1
+        ref = re.search(r"loc\(#(loc\d+)\)\s*$", line)
+        count[(hzdjax_line(ref.group(1)) if ref else None) or "?"] += 1
+    return n, count.most_common(top)
+
+
+def one(robot: str, batch: int, mode: str, chunk: int, check: str | None, ops=False) -> dict:
     """Compile and run ``mode`` in this process (an empty cache: HZDJAX_CACHE)."""
     import jax
     import jax.numpy as jnp
@@ -78,6 +113,8 @@ def one(robot: str, batch: int, mode: str, chunk: int, check: str | None) -> dic
     f = jax.jit(jax.vmap(jax.vmap(node)))
     t0 = time.perf_counter()
     lo = f.lower(W, Y)
+    t_lower = time.perf_counter() - t0
+    n_ops, by_line = ops_by_line(lo.as_text(debug_info=True)) if ops else (None, None)
     t1 = time.perf_counter()
     c = lo.compile()
     t2 = time.perf_counter()
@@ -86,8 +123,8 @@ def one(robot: str, batch: int, mode: str, chunk: int, check: str | None) -> dic
     jax.block_until_ready(c(W, Y))
     t4 = time.perf_counter()
     m = c.memory_analysis()
-    res = {"mode": mode, "lower_s": t1 - t0, "compile_s": t2 - t1, "run_s": t4 - t3,
-           "first_run_s": t3 - t2,
+    res = {"mode": mode, "lower_s": t_lower, "compile_s": t2 - t1, "run_s": t4 - t3,
+           "first_run_s": t3 - t2, "ops": n_ops, "ops_by_line": by_line,
            "temp_mb_a_gait": (m.temp_size_in_bytes / batch / 1e6) if m else None}  # fmt: skip
     if check and mode in ("hess", "hess0", "revfwd"):
         J, H = out
@@ -102,12 +139,14 @@ def main() -> None:
     ap.add_argument("--hessian-chunk", type=int, default=16)
     ap.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     ap.add_argument("--check", action="store_true", help="compare the Hessians with hess's")
+    ap.add_argument("--ops", action="store_true",
+                    help="count the StableHLO operations, by hzdjax source line")  # fmt: skip
     ap.add_argument("--out", default="node_derivs.json")
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one mode, print JSON
     ap.add_argument("--tag", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        r = one(args.robot, args.batch, args.one, args.hessian_chunk, args.tag)
+        r = one(args.robot, args.batch, args.one, args.hessian_chunk, args.tag, args.ops)
         print("RESULT " + json.dumps(r))
         return
     import numpy as np
@@ -122,6 +161,8 @@ def main() -> None:
                "--hessian-chunk", str(args.hessian_chunk), "--one", mode]  # fmt: skip
         if args.check:
             cmd += ["--tag", os.path.join(tmp, "d")]
+        if args.ops:
+            cmd += ["--ops"]
         p = subprocess.run(cmd, env=env, capture_output=True, text=True)
         line = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
         if p.returncode or not line:
@@ -142,13 +183,17 @@ def main() -> None:
 
     print(f"\n{args.robot}, batch {args.batch}, hessian_chunk {args.hessian_chunk}, "
           f"{jax.devices()[0].device_kind}, jax {jax.__version__}")  # fmt: skip
-    print(f"| {'variant':8s} | lower s | compile s | run s | temp MB a gait | max |dH| |")
-    print("|---|---|---|---|---|---|")
+    print(f"| {'variant':8s} | lower s | compile s | run s | temp MB a gait | max |dH| | ops |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         dh = r.get("max_abs_diff_H")
         t, dh = r["temp_mb_a_gait"], "" if dh is None else f"{dh:.1e}"
         print(f"| {r['mode']:8s} | {r['lower_s']:.1f} | {r['compile_s']:.1f} | {r['run_s']:.3f} "
-              f"| {t if t is None else round(t, 1)} | {dh} |")  # fmt: skip
+              f"| {t if t is None else round(t, 1)} | {dh} | {r['ops'] or ''} |")  # fmt: skip
+    for r in rows if args.ops else ():
+        print(f"\n{r['mode']}: {r['ops']} operations; the source lines with the most:")
+        for where, k in r["ops_by_line"]:
+            print(f"  {k:6d}  {where}")
     with open(args.out, "w") as fh:
         meta = {"robot": args.robot, "batch": args.batch, "hessian_chunk": args.hessian_chunk,
                 "device": jax.devices()[0].device_kind, "jax": jax.__version__,
