@@ -117,3 +117,32 @@ def test_loop_jacobian_is_derivative(digit):
     ls = jax.jit(lambda q: hm.loop_closures(digit.opt, q))(q)
     Jad = jax.jit(jax.jacfwd(lambda q: hm.loop_closures(digit.opt, q).residual))(q)
     np.testing.assert_allclose(np.asarray(ls.jac), np.asarray(Jad), atol=1e-12)
+
+
+def test_loops_of_mixed_kinds_keep_loop_order(digit):
+    """All loops at once, connect and distance mixed: each loop's rows (residual, Jacobian,
+    J-dot v) in loop order, as each loop computes them alone."""
+    import dataclasses
+
+    from hzdjax.model.dynamics import bias_motion, loops_bias_acc, loops_from_kinematics
+
+    lps = [lp._replace(kind="connect") if i in (1, 4) else lp
+           for i, lp in enumerate(digit.opt.loops)]  # fmt: skip
+    mixed = dataclasses.replace(digit.opt, loops=tuple(lps))
+    q = jnp.asarray(digit.q_nominal) + 0.05
+    v = jnp.linspace(-0.5, 0.5, digit.opt.nv)
+
+    @jax.jit
+    def rows(q, v):
+        out = []
+        for m in [mixed] + [dataclasses.replace(mixed, loops=(lp,)) for lp in lps]:
+            kin = hm.forward_kinematics(m, q)
+            ls = loops_from_kinematics(m, kin)
+            out.append((ls.residual, ls.jac, loops_bias_acc(m, kin, bias_motion(m, kin, v))))
+        return out
+
+    (r, J, a), *singles = rows(q, v)
+    assert r.shape == (len(lps) + 2 * 2,)
+    for got, want in zip((r, J, a), zip(*singles, strict=True), strict=True):
+        want = np.concatenate([np.asarray(w) for w in want])
+        np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-14)
