@@ -321,6 +321,9 @@ def main(argv=None) -> int:
     ap.add_argument("--xla-option", action="append", default=[], metavar="NAME=VALUE",
                     help="an XLA option for the solver's programs (IpmSolver compiler_options; "
                     "repeatable), e.g. xla_gpu_force_compilation_parallelism=4")  # fmt: skip
+    ap.add_argument("--no-wait-lowered", action="store_true",
+                    help="make the generic guesses beside the solver's tracing, as before "
+                    "2026-12-24 late, instead of once its programs are lowered")  # fmt: skip
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     xla_options = {}
@@ -407,10 +410,15 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     zc, pc = jnp.zeros((chunk, prob.nlp.n)), jnp.asarray(P[np.minimum(np.arange(chunk), B - 1)])
     compiled = solver.compile_in_thread(zc, pc)
+    if not args.no_wait_lowered:  # the guesses beside XLA's compile (the GIL is free), not
+        compiled.lowered.wait()  # beside the tracing (from 2026-12-24 late)
     # --compile-only needs the shapes alone: no guesses to compute
+    t1 = time.perf_counter()
     Z0 = np.zeros((B, prob.nlp.n)) if args.compile_only else generic_guess_batch(prob, P)
-    t_guess = time.perf_counter() - t0
-    print(f"{B} points, generic guesses in {t_guess:.1f} s (beside the compilation)", flush=True)
+    t_guess = time.perf_counter() - t1
+    when = "beside the tracing" if args.no_wait_lowered else "after the lowering"
+    print(f"{B} points, generic guesses in {t_guess:.1f} s ({when}, beside the compilation)",
+          flush=True)  # fmt: skip
 
     warm = None
     if args.ipopt_procs:  # the IPOPT callbacks compile on a CPU core while the IPM runs
@@ -484,7 +492,8 @@ def main(argv=None) -> int:
         "xla_options": xla_options, "compile_times": ct,
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,
         "wall_with_compile_s": t_compile + t_first,  # a cold run: the first call
-        "guess_s": t_guess,  # made beside the compilation
+        "guess_s": t_guess,  # made beside the compilation (after the lowering unless
+        # --no-wait-lowered)
         "wall_end_to_end_s": t_end_to_end,  # guesses, compilation and the first solve
         "tail_batch": solver.tail_size(chunk), "tail_first_call": tail_first,
         "tail_last_call": solver.last_tail,  # (iteration, points) of the compaction, if any

@@ -102,11 +102,15 @@ def test_batch_independent(prob, batch, ipm_solutions):
 def test_compile_in_thread(prob, batch, ipm_solutions):
     """compile_in_thread's waiter returns compile's times (the programs for these shapes,
     compiled by the fixture's solve: read from the solver, no new compilation), and raises
-    what the thread raised (guesses of the wrong width)."""
+    what the thread raised (guesses of the wrong width); its ``lowered`` event is set in
+    both cases (a caller waiting on it never hangs)."""
     solver, _ = ipm_solutions
-    times = solver.compile_in_thread(*batch)()
+    waiter = solver.compile_in_thread(*batch)
+    assert waiter.lowered.wait(120)
+    times = waiter()
     assert {"lower_s", "compile_s"} <= set(times)
     wrong = solver.compile_in_thread(np.zeros((len(batch[0]), prob.nlp.n + 1)), batch[1])
+    assert wrong.lowered.wait(120)
     with pytest.raises(Exception):  # noqa: B017, PT011 (whatever tracing raises)
         wrong()
 

@@ -913,16 +913,25 @@ class IpmSolver:
             self._fns[key] = fut
         return self._fns[key]
 
-    def compile(self, Z0, P, options: IpmOptions | None = None, wait_tail: bool = False) -> dict:
+    def compile(self, Z0, P, options: IpmOptions | None = None, wait_tail: bool = False,
+                on_lowered=None) -> dict:  # fmt: skip
         """Compile the solver for a chunk of this shape ahead of time; returns the seconds
         spent: ``lower_s`` (tracing and lowering), ``compile_s`` (lowering included). The
         tail batch's programs (``tail_size``) start compiling in the background;
-        ``wait_tail``: wait for them too (their times under ``tail``)."""
+        ``wait_tail``: wait for them too (their times under ``tail``). ``on_lowered`` (a
+        callable): called once the chunk's programs are lowered, while XLA compiles them."""
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
         if self.split:
             T, tail = self._tail_starter(o, Z0, P)
-            times = dict(self._split_programs(o, Z0, P, lowered=tail)[1])
+
+            def lowered():
+                if tail:
+                    tail()
+                if on_lowered:
+                    on_lowered()
+
+            times = dict(self._split_programs(o, Z0, P, lowered=lowered)[1])
             if T:  # started once the chunk's programs were lowered; waited for only if asked
                 small = tail()
                 if wait_tail:
@@ -933,6 +942,8 @@ class IpmSolver:
         lo_start = start.lower(Z0, P)
         lo_run = run.lower(lo_start.out_info, P, jnp.asarray(0, jnp.int32))
         t_lower = time.perf_counter() - t0
+        if on_lowered:
+            on_lowered()
         lo_start.compile()  # no compiler_options: the solve's jit must find these programs
         lo_run.compile()  # jit's cache is not AOT's: the solve reads the persistent cache
         return {"lower_s": t_lower, "compile_s": time.perf_counter() - t0}
@@ -946,16 +957,22 @@ class IpmSolver:
         """:meth:`compile` in a thread of its own, so that the caller's work (a chunk's
         initial guesses) goes on meanwhile; the programs need Z0's and P's shapes only.
         Returns a callable that waits for it and returns its times (or raises what it
-        raised)."""
+        raised); its ``lowered`` (a ``threading.Event``) is set once the programs are
+        lowered (or the compilation failed). Python work beside the tracing shares the GIL
+        with it and lengthens the cold path (Digit: 37 s of lowering alone, 55 s beside the
+        generic guesses, 2-core CPU); after ``lowered.wait()`` it runs beside XLA's compile,
+        which holds no GIL."""
         import threading
 
-        out = []
+        out, lowered = [], threading.Event()
 
         def work():
             try:
-                out.append(self.compile(Z0, P, options))
+                out.append(self.compile(Z0, P, options, on_lowered=lowered.set))
             except BaseException as e:  # noqa: BLE001 (raised by whoever waits)
                 out.append(e)
+            finally:
+                lowered.set()
 
         thread = threading.Thread(target=work, name="ipm-compile", daemon=True)
         thread.start()
@@ -966,6 +983,7 @@ class IpmSolver:
                 raise out[0]
             return out[0]
 
+        wait.lowered = lowered
         return wait
 
     def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None,

@@ -94,9 +94,19 @@ def compile_ahead(problem, P, backend: str, options: SolveOptions):
     """Start compiling the jax backend's solver for chunks like ``P`` (B, 4) in a thread of
     its own, so that the chunk's initial guesses are computed while XLA compiles (the
     solver's programs need only the chunk's shapes). Returns a callable that waits for the
-    compilation (and raises what it raised); for the ipopt backend, one that does nothing."""
+    compilation (and raises what it raised); for the ipopt backend, one that does nothing.
+    Its ``lowered`` event is set once the programs are traced and lowered: guesses made
+    after ``lowered.wait()`` run beside XLA's compile instead of sharing the GIL with the
+    tracing (:meth:`IpmSolver.compile_in_thread`)."""
     if backend != "jax":
-        return lambda: None
+        import threading
+
+        def nothing():
+            return None
+
+        nothing.lowered = threading.Event()
+        nothing.lowered.set()
+        return nothing
     P = np.asarray(P, float)
     solver = _jax_solver(problem, P[0], options)
     B = solver.chunk_size(max(len(P), options.batch or 0))  # what solve_chunk will compile
