@@ -323,7 +323,8 @@ def main(argv=None) -> int:
                     "repeatable), e.g. xla_gpu_force_compilation_parallelism=4")  # fmt: skip
     ap.add_argument("--no-wait-lowered", action="store_true",
                     help="make the generic guesses beside the solver's tracing, as before "
-                    "2026-12-24 late, instead of once its programs are lowered")  # fmt: skip
+                    "2026-12-24 late, instead of once its programs are lowered (on a GPU; "
+                    "on the CPU backend they always overlap the tracing)")  # fmt: skip
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     xla_options = {}
@@ -410,13 +411,14 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     zc, pc = jnp.zeros((chunk, prob.nlp.n)), jnp.asarray(P[np.minimum(np.arange(chunk), B - 1)])
     compiled = solver.compile_in_thread(zc, pc)
-    if not args.no_wait_lowered:  # the guesses beside XLA's compile (the GIL is free), not
-        compiled.lowered.wait()  # beside the tracing (from 2026-12-24 late)
+    if not args.no_wait_lowered:  # on a GPU the guesses beside XLA's compile (the GIL is
+        compiled.before_guesses()  # free), not beside the tracing (from 2026-12-24 late)
     # --compile-only needs the shapes alone: no guesses to compute
+    after = compiled.lowered.is_set() and not args.no_wait_lowered
     t1 = time.perf_counter()
     Z0 = np.zeros((B, prob.nlp.n)) if args.compile_only else generic_guess_batch(prob, P)
     t_guess = time.perf_counter() - t1
-    when = "beside the tracing" if args.no_wait_lowered else "after the lowering"
+    when = "after the lowering" if after else "beside the tracing"
     print(f"{B} points, generic guesses in {t_guess:.1f} s ({when}, beside the compilation)",
           flush=True)  # fmt: skip
 

@@ -106,6 +106,7 @@ def test_compile_in_thread(prob, batch, ipm_solutions):
     both cases (a caller waiting on it never hangs)."""
     solver, _ = ipm_solutions
     waiter = solver.compile_in_thread(*batch)
+    waiter.before_guesses()  # the CPU backend: returns at once (the guesses overlap the tracing)
     assert waiter.lowered.wait(120)
     times = waiter()
     assert {"lower_s", "compile_s"} <= set(times)

@@ -961,7 +961,10 @@ class IpmSolver:
         lowered (or the compilation failed). Python work beside the tracing shares the GIL
         with it and lengthens the cold path (Digit: 37 s of lowering alone, 55 s beside the
         generic guesses, 2-core CPU); after ``lowered.wait()`` it runs beside XLA's compile,
-        which holds no GIL."""
+        which holds no GIL. ``before_guesses()``: that wait where XLA compiles for an
+        accelerator (the host's cores are free for the guesses then); on the CPU backend
+        none (XLA's compile threads take the same cores, and overlapping the guesses with
+        the tracing keeps them busy)."""
         import threading
 
         out, lowered = [], threading.Event()
@@ -984,6 +987,7 @@ class IpmSolver:
             return out[0]
 
         wait.lowered = lowered
+        wait.before_guesses = (lambda: None) if jax.default_backend() == "cpu" else lowered.wait
         return wait
 
     def solve_batch(self, Z0, P, options: IpmOptions | None = None, chunk: int | None = None,

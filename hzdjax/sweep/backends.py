@@ -95,17 +95,15 @@ def compile_ahead(problem, P, backend: str, options: SolveOptions):
     its own, so that the chunk's initial guesses are computed while XLA compiles (the
     solver's programs need only the chunk's shapes). Returns a callable that waits for the
     compilation (and raises what it raised); for the ipopt backend, one that does nothing.
-    Its ``lowered`` event is set once the programs are traced and lowered: guesses made
-    after ``lowered.wait()`` run beside XLA's compile instead of sharing the GIL with the
+    Its ``before_guesses()`` waits, on an accelerator, until the programs are traced and
+    lowered: the guesses then run beside XLA's compile instead of sharing the GIL with the
     tracing (:meth:`IpmSolver.compile_in_thread`)."""
     if backend != "jax":
-        import threading
 
         def nothing():
             return None
 
-        nothing.lowered = threading.Event()
-        nothing.lowered.set()
+        nothing.before_guesses = nothing
         return nothing
     P = np.asarray(P, float)
     solver = _jax_solver(problem, P[0], options)

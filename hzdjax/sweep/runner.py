@@ -515,11 +515,11 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
             if data is None:
                 P_c = s.grid.targets()[pts]
                 # the first chunk solved here: the solver compiles while its guesses are made
-                # (once its programs are lowered: the tracing is the cold path's Python)
+                # (on a GPU once its programs are lowered: the tracing is the cold path)
                 compiled = compiled or backends.compile_ahead(
                     s.problem, P_c, s.cfg.solver.backend, opts
                 )
-                compiled.lowered.wait()
+                compiled.before_guesses()
                 Z0, src = warm_starts(s, pts, res)
                 compiled()
                 sols = backends.solve_chunk(s.problem, P_c, Z0, s.cfg.solver.backend, opts)
@@ -569,7 +569,7 @@ def _run_stream(s: Setup, opts, res: Results, bar: Progress, todo, key, done: in
     P_all = s.grid.targets()
     t0 = time.perf_counter()
     compiled = backends.compile_ahead(s.problem, P_all[todo[0][1]], "jax", opts)
-    compiled.lowered.wait()  # the guesses beside XLA's compile, not beside the tracing
+    compiled.before_guesses()  # on a GPU: beside XLA's compile, not beside the tracing
     guesses = [warm_starts(s, pts, res) for _, pts in todo]
     compiled()
     pts_all = np.concatenate([p for _, p in todo])
