@@ -240,7 +240,7 @@ def _loop_index(model: Model) -> _LoopIndex:
     )  # fmt: skip
 
 
-def _loop_points(model: Model, kin: Kinematics, li: _LoopIndex):
+def _loop_points(kin: Kinematics, li: _LoopIndex):
     """(L, 3) world positions of the loops' two anchors."""
     dt = kin.x_pos.dtype
     p1 = kin.x_pos[li.body1] + sp.mat3vec(kin.x_mat[li.body1], jnp.asarray(li.anchor1, dt))
@@ -264,7 +264,7 @@ def loops_from_kinematics(model: Model, kin: Kinematics) -> LoopState:
     if not model.loops:
         return LoopState(jnp.zeros(0, dt), jnp.zeros((0, model.nv), dt))
     li = _loop_index(model)
-    p1, p2 = _loop_points(model, kin, li)
+    p1, p2 = _loop_points(kin, li)
     # linear rows of the two points' Jacobians (L, 3, nv): v_p = v_O + w x p over the dofs
     # moving each body (point_jacobian, vectorised over the loops)
     ang, lin = kin.cdof[:, :3], kin.cdof[:, 3:]
@@ -290,7 +290,7 @@ def loops_bias_acc(model: Model, kin: Kinematics, bm: BiasMotion) -> jnp.ndarray
     if not model.loops:
         return jnp.zeros(0, dt)
     li = _loop_index(model)
-    p1, p2 = _loop_points(model, kin, li)
+    p1, p2 = _loop_points(kin, li)
     a = point_bias_acc(bm, li.body1, p1)[:, :3] - point_bias_acc(bm, li.body2, p2)[:, :3]
     # r = |d| - L:  d/dt (d^ . d_dot) = d^ . d_ddot + (|d_dot|^2 - (d^ . d_dot)^2) / |d|
     k = li.dist
