@@ -245,6 +245,34 @@ def test_kkt_solve_matches_dense(prob, batch):
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
 
 
+def test_kkt_hessian_factor_and_pinned_reads(prob, batch):
+    """StageBlocks.hs (the polish step's Hessian-free system without a zeroed copy of H):
+    the factorisation, solve, product and inertia with hs = c equal those of the blocks
+    with H and Hb multiplied by c. And the stage reads of H, Jc and Hb are pinned to their
+    row-major layout in the lowered factorisation (kkt._pinned: else XLA's GPU layout
+    assignment transposes the whole of H and Jc for the pivots' column-major LU)."""
+    nlp = prob.nlp
+    rng = np.random.default_rng(11)
+    z = jnp.asarray(batch[0][0])
+    y = jnp.asarray(rng.normal(size=nlp.m) * 10.0)
+    blk = nlp.blocks_jit(z, y, 1.0, jnp.asarray(batch[1][0]), hessian=True)
+    zd = jnp.asarray(rng.uniform(0.1, 1.0, nlp.n))
+    dd = jnp.asarray(rng.uniform(1e-3, 1.0, nlp.m))
+    r = jnp.asarray(rng.normal(size=nlp.n + nlp.m))
+    for c in (0.0, 0.5):
+        lazy = blk._replace(hs=jnp.asarray(c))
+        copy = blk._replace(H=blk.H * c, Hb=blk.Hb * c)
+        fl, fc = (kkt.factor(nlp, b, zd, dd, inertia=True) for b in (lazy, copy))
+        assert int(fl.neg) == int(fc.neg)
+        ul, uc = (np.asarray(kkt.solve(nlp, b, f, r)) for b, f in ((lazy, fl), (copy, fc)))
+        np.testing.assert_allclose(ul, uc, rtol=0, atol=1e-10 * np.abs(uc).max())
+        ml, mc = (np.asarray(kkt.matvec(nlp, b, zd, dd, r)) for b in (lazy, copy))
+        np.testing.assert_allclose(ml, mc, rtol=0, atol=1e-12 * np.abs(mc).max())
+    assert not np.allclose(kkt.matvec(nlp, blk, zd, dd, r), mc)  # the factor did act
+    text = jax.jit(lambda b: kkt.factor(nlp, b, zd, dd)).lower(blk).as_text()
+    assert text.count("LayoutConstraint") >= 3  # H_k, Jc_k, Hb (and the previous H_k)
+
+
 def test_stage_index_batches_as_dynamic_slice():
     """kkt._index_along / _update_along (the stage loops' H[k], Jc[k] and factor stacks):
     under vmap, nested or not, with the index shared or per point, the plain dynamic

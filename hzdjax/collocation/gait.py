@@ -476,7 +476,10 @@ class GaitProblem:
             J, Hd = _jacfwd_chunked(
                 _with_weighted_gradient(rows, wts), w, 4 * self.config.hessian_chunk
             )
-            return J[1:], J[0], Hd
+            # the cost's gradient (row 0) apart: a slice fused into its consumers kept the
+            # whole transposed Jacobian alive through the solver's iteration (3.7 MB a
+            # Digit gait at its peak, H200)
+            return J[1:], jax.lax.optimization_barrier(J[0]), Hd
 
         J_int, gf, H = jax.vmap(interval)(Wst, y_int, d_all)
         Jc = jnp.zeros((K, nlp.ncs, nwt), z.dtype)

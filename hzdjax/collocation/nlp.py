@@ -225,6 +225,8 @@ class StageBlocks(NamedTuple):
     Jb: jnp.ndarray  # (ncb, nx + ng)
     gF: jnp.ndarray  # (nx + ng,)
     Hb: jnp.ndarray  # (nx + ng, nx + ng)
+    hs: jnp.ndarray | None = None  # () a factor on H and Hb, applied where they are read
+    # (the solver's Hessian-free polish steps: hs = 0 without a zeroed copy of H)
 
 
 @dataclasses.dataclass(frozen=True)

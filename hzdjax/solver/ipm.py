@@ -303,7 +303,7 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
     rhs = jnp.concatenate([-rd_hat, ry])
     rhs_n = jnp.concatenate([jnp.zeros_like(rd_hat), ry])
     n = nlp.n
-    blk = blk._replace(H=jnp.where(polish, 0.0, blk.H), Hb=jnp.where(polish, 0.0, blk.Hb))
+    blk = blk._replace(hs=jnp.where(polish, 0.0, 1.0))  # no Hessian: a factor, not a zeroed copy
     Sz = Sz + jnp.where(polish, 1.0, 0.0)
 
     def attempt(dw):

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
+from jax.experimental.layout import Layout, with_layout_constraint
 
 from hzdjax.collocation.nlp import StageBlocks, StageNLP
 
@@ -78,7 +79,12 @@ def jacT_vec(nlp: StageNLP, blk: StageBlocks, y: jnp.ndarray) -> jnp.ndarray:
 
 def hess_vec(nlp: StageNLP, blk: StageBlocks, dz: jnp.ndarray) -> jnp.ndarray:
     Wd, wbd = stage_args(nlp, dz)
-    return scatter(nlp, jnp.einsum("kvw,kw->kv", blk.H, Wd), blk.Hb @ wbd)
+    return _hs(blk, scatter(nlp, jnp.einsum("kvw,kw->kv", blk.H, Wd), blk.Hb @ wbd))
+
+
+def _hs(blk: StageBlocks, x):
+    """x (read from H or Hb) times the blocks' Hessian factor ``hs`` (None: 1)."""
+    return x if blk.hs is None else blk.hs * x
 
 
 def gradient(nlp: StageNLP, blk: StageBlocks) -> jnp.ndarray:
@@ -89,14 +95,14 @@ def gradient(nlp: StageNLP, blk: StageBlocks) -> jnp.ndarray:
 def _final_block(nlp: StageNLP, blk: StageBlocks, dgd, dbd) -> jnp.ndarray:
     """The final block G = [g, y_b] before any elimination."""
     K, nx, nl, nt, ng = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng
-    H, Hb, Jb = blk.H, blk.Hb, blk.Jb
+    H, Hb, Jb = blk.H, _Hb(blk), blk.Jb
     il, it = slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
     link, th = jnp.asarray(nlp.link_g, int), jnp.arange(nt)
     G = jnp.zeros((ng + nlp.ncb, ng + nlp.ncb), H.dtype)
-    G = G.at[th[:, None], th[None, :]].add(H[:, it, it].sum(0))
-    G = G.at[link[:, None], link[None, :]].add(H[K - 1, il, il])
-    G = G.at[link[:, None], th[None, :]].add(H[K - 1, il, it])
-    G = G.at[th[:, None], link[None, :]].add(H[K - 1, it, il])
+    G = G.at[th[:, None], th[None, :]].add(_hs(blk, H[:, it, it].sum(0)))
+    G = G.at[link[:, None], link[None, :]].add(_hs(blk, H[K - 1, il, il]))
+    G = G.at[link[:, None], th[None, :]].add(_hs(blk, H[K - 1, il, it]))
+    G = G.at[th[:, None], link[None, :]].add(_hs(blk, H[K - 1, it, il]))
     G = G.at[:ng, :ng].add(Hb[nx:, nx:])
     G = G.at[ng:, :ng].set(Jb[:, nx:])
     G = G.at[:ng, ng:].set(Jb[:, nx:].T)
@@ -155,8 +161,22 @@ def _update_along(axis: int):
 def _stage(blk: StageBlocks, k):
     """Stage k's derivative blocks (H_k, Jc_k), indexed in place (:func:`_index_along`): as
     scanned inputs, a vmapped batch's H and Jc (batch-major) would first be copied whole
-    into stage-major order."""
-    return _index_along(0)(blk.H, k), _index_along(0)(blk.Jc, k)
+    into stage-major order. Both are read in their own (row-major) layout (:func:`_pinned`)."""
+    return _hs(blk, _pinned(_index_along(0)(blk.H, k))), _pinned(_index_along(0)(blk.Jc, k))
+
+
+def _pinned(x):
+    """x in row-major layout: the pivots' LU (LAPACK / cuSOLVER getrf) takes its operand in
+    column-major layout, and XLA's GPU layout assignment carried that back through the
+    stage's slice to the whole of H and Jc, transposing both in every factorisation (17 MB
+    a Digit gait at the solver's peak, H200, jaxlib 0.11.2): pinned, only the stage's small
+    pivot is transposed."""
+    return with_layout_constraint(x, Layout(tuple(range(x.ndim))))
+
+
+def _Hb(blk: StageBlocks):
+    """The boundary block of H as the factorisation reads it (:func:`_hs`, :func:`_pinned`)."""
+    return _hs(blk, _pinned(blk.Hb))
 
 
 def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
@@ -173,7 +193,7 @@ def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
     Et = jnp.concatenate([Hk[ix, it].at[:nl].add(prev_lt), Jk[:, it]], 0)  # theta columns
     E = jnp.zeros((nx + ncs, nG), Hk.dtype).at[:, th].set(Et)
     E = E.at[:, link].add(last * to_link)
-    E = E.at[:nx, :ng].add(first * blk.Hb[:nx, nx:])
+    E = E.at[:nx, :ng].add(first * _Hb(blk)[:nx, nx:])
     E = E.at[:nx, ng:].add(first * blk.Jb[:, :nx].T)
     return C, E
 
@@ -181,7 +201,7 @@ def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
 def _prev_link(nlp: StageNLP, blk: StageBlocks, k):
     """The previous stage's link-link and link-theta blocks of H (zero for k = 0)."""
     nx, nl, nt = nlp.nx, nlp.nlink, nlp.ntheta
-    Hp = _index_along(0)(blk.H, jnp.maximum(k - 1, 0))
+    Hp = _hs(blk, _pinned(_index_along(0)(blk.H, jnp.maximum(k - 1, 0))))
     Hp = jnp.where(k > 0, Hp[nx : nx + nl], 0.0)
     return Hp[:, nx : nx + nl], Hp[:, nx + nl : nx + nl + nt]
 
@@ -192,7 +212,7 @@ def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, k):
     nx, nl = nlp.nx, nlp.nlink
     prev_ll, prev_lt = _prev_link(nlp, blk, k)
     first = (k == 0).astype(Hk.dtype)
-    Hxx = Hk[:nx, :nx] + jnp.diag(dxd) + first * blk.Hb[:nx, :nx]
+    Hxx = Hk[:nx, :nx] + jnp.diag(dxd) + first * _Hb(blk)[:nx, :nx]
     Hxx = Hxx.at[:nl, :nl].add(prev_ll)
     Jx = Jk[:, :nx]
     A = jnp.block([[Hxx, Jx.T], [Jx, -jnp.diag(dyd)]])
