@@ -95,15 +95,15 @@ def gradient(nlp: StageNLP, blk: StageBlocks) -> jnp.ndarray:
 def _final_block(nlp: StageNLP, blk: StageBlocks, dgd, dbd) -> jnp.ndarray:
     """The final block G = [g, y_b] before any elimination."""
     K, nx, nl, nt, ng = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng
-    H, Hb, Jb = blk.H, _Hb(blk), blk.Jb
+    H, Hb, Jb = blk.H, _pinned(blk.Hb), blk.Jb
     il, it = slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
     link, th = jnp.asarray(nlp.link_g, int), jnp.arange(nt)
     G = jnp.zeros((ng + nlp.ncb, ng + nlp.ncb), H.dtype)
-    G = G.at[th[:, None], th[None, :]].add(_hs(blk, H[:, it, it].sum(0)))
-    G = G.at[link[:, None], link[None, :]].add(_hs(blk, H[K - 1, il, il]))
-    G = G.at[link[:, None], th[None, :]].add(_hs(blk, H[K - 1, il, it]))
-    G = G.at[th[:, None], link[None, :]].add(_hs(blk, H[K - 1, it, il]))
-    G = G.at[:ng, :ng].add(Hb[nx:, nx:])
+    G = G.at[th[:, None], th[None, :]].add(H[:, it, it].sum(0))
+    G = G.at[link[:, None], link[None, :]].add(H[K - 1, il, il])
+    G = G.at[link[:, None], th[None, :]].add(H[K - 1, il, it])
+    G = G.at[th[:, None], link[None, :]].add(H[K - 1, it, il])
+    G = _hs(blk, G.at[:ng, :ng].add(Hb[nx:, nx:]))  # the Hessian's part, all in G[:ng, :ng]
     G = G.at[ng:, :ng].set(Jb[:, nx:])
     G = G.at[:ng, ng:].set(Jb[:, nx:].T)
     return G + jnp.diag(jnp.concatenate([dgd, -dbd]))
