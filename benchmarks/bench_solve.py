@@ -3,7 +3,7 @@ optionally against IPOPT on the same NLPs in a pool of CPU processes.
 
     python benchmarks/bench_solve.py [--robot digit] [--steps 0.15 0.45 11]
         [--speeds 0.3 1.0 11] [--intervals 10] [--chunk 121] [--max-iter 500]
-        [--hessian-chunk 16] [--inertia curvature|inertia] [--ipopt-procs 16]
+        [--hessian-chunk 24] [--inertia curvature|inertia] [--ipopt-procs 16]
         [--ipopt-points 16] [--ipopt-deadline S]
         [--ipopt-from-ours] [--progress K] [--compile-only] [--one-program]
         [--ipopt-only [--ipopt-resume] | --ipopt-ref REF.json]
@@ -475,7 +475,16 @@ def main(argv=None) -> int:
     tail_first, tail_programs = solver.last_tail, solver.last_tail_programs
     print(f"first solve {t_first:.1f} s (tail compaction: {tail_first}; the tail's programs "
           f"at the end: {tail_programs})", flush=True)  # fmt: skip
+    tail_wait = None
     if args.repeat:
+        # warm: every program compiled, the tail batch's too (compiled in the background
+        # beside the first call, which it may not have been ready for): waited for here
+        t_w = time.perf_counter()
+        tail_times = solver.compile(zc, pc, wait_tail=True).get("tail")
+        tail_wait = {"waited_s": time.perf_counter() - t_w, "times": tail_times}
+        if tail_times:
+            print(f"waited {tail_wait['waited_s']:.1f} s for the tail batch's programs "
+                  f"({tail_times['batch']} points) before the repeat", flush=True)  # fmt: skip
         t2 = time.perf_counter()
         sols = (solver.solve_stream(Z0, P, batch=chunk) if args.stream
                 else solver.solve_batch(Z0, P, chunk=chunk))  # fmt: skip
@@ -500,6 +509,7 @@ def main(argv=None) -> int:
         "tail_batch": solver.tail_size(chunk), "tail_first_call": tail_first,
         "tail_last_call": solver.last_tail,  # (iteration, points) of the compaction, if any
         "tail_programs_first_call": tail_programs,  # ready / compiling / failed: ... / None
+        "tail_wait_before_repeat": tail_wait,  # {waited_s, the tail's compile times} or None
         "gaits_per_s": B / t_solve,
         "status_counts": {w: words.count(w) for w in sorted(set(words))},
         "iterations": [s.iterations for s in sols],

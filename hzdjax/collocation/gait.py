@@ -94,8 +94,12 @@ class GaitConfig:
     loop_omega: float = 10.0  # Baumgarte rate of the loop closures (1/s), see the module doc
     # node Hessians push this many tangent directions at a time (0: all at once); a memory
     # knob with the same values: Digit's 21 node Hessians need 371 MB of working memory at
-    # once, 48 MB in chunks of 12 (XLA CPU buffer assignment), and ran no slower on the CPU
-    hessian_chunk: int = 16
+    # once, 48 MB in chunks of 12 (XLA CPU buffer assignment), and ran no slower on the CPU.
+    # 24: four groups of a Digit node's 96 variables; on an H200 (2026-12-24, batch 121) the
+    # node-derivative program took 106.6 ms against 118.6 ms at 16 and 102.1 ms at once,
+    # with 34.7 MB a gait of temporaries (21.9 at 16, 151.5 at once), below the rest of the
+    # iteration's 45.3 MB, the solver's peak
+    hessian_chunk: int = 24
     # the solvers' internal objective factor (None: OBJECTIVE_SCALE of the cost, filled in
     # at construction, so equal settings give equal configs); reported costs are unscaled
     objective_scale: float | None = None
