@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -146,3 +148,47 @@ def test_loops_of_mixed_kinds_keep_loop_order(digit):
     for got, want in zip((r, J, a), zip(*singles, strict=True), strict=True):
         want = np.concatenate([np.asarray(w) for w in want])
         np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-14)
+
+
+def _scatter_adds(text: str) -> tuple[int, int]:
+    """(scatter-adds whose indices are declared unique, those not) in a lowered program."""
+    ops = re.findall(r'"stablehlo\.scatter"\(.*?\n\s*\}\)', text, re.S)
+    adds = [op for op in ops if "stablehlo.add" in op]
+    uniq = sum("unique_indices = true" in op for op in adds)
+    return uniq, len(adds) - uniq
+
+
+def test_deterministic_gathers(digit, monkeypatch):
+    """HZDJAX_DETERMINISTIC: the dynamics' gathers with repeated indices (a parent's
+    children, a body's dofs, pointer jumping's ancestors) differentiate through one-hot
+    products, and unique ones are declared unique, so that no derivative needs a scatter-add
+    over repeated indices (on a GPU, atomic adds whose order varies from run to run): the
+    same gradient and Hessian-vector product, and in the lowered Hessian-vector program no
+    scatter-add left whose indices are not declared unique (without it there are)."""
+    m = digit.opt
+    rng = np.random.default_rng(3)
+    q0 = jnp.asarray(digit.q_nominal) + 0.05 * rng.standard_normal(m.nq)
+    v0, a0 = (jnp.asarray(rng.standard_normal(m.nv)) for _ in range(2))
+    w = [jnp.asarray(rng.standard_normal(s)) for s in (m.nv, 3 * len(m.site_body))]
+
+    def f(x):
+        q, v, a = x[: m.nq], x[m.nq : m.nq + m.nv], x[m.nq + m.nv :]
+        ls = hm.loop_closures(m, q)
+        kin = hm.forward_kinematics(m, q)
+        return (w[0] @ hm.inverse_dynamics(m, q, v, a) + jnp.sum(ls.residual**2)
+                + jnp.sum(ls.jac**2) + w[1] @ hm.all_sites(m, kin).pos.reshape(-1))  # fmt: skip
+
+    x = jnp.concatenate([q0, v0, a0])
+    t = jnp.asarray(rng.standard_normal(x.shape[0]))
+    hvp = lambda x, t: jax.jvp(jax.grad(f), (x,), (t,))  # noqa: E731
+    out = {}
+    for det in ("0", "1"):
+        monkeypatch.setenv("HZDJAX_DETERMINISTIC", det)
+        lowered = jax.jit(lambda x, t: hvp(x, t)).lower(x, t)  # traced now, in this mode
+        res = [np.asarray(r) for r in lowered.compile()(x, t)]
+        out[det] = res, _scatter_adds(lowered.as_text())
+    (g0, h0), (_, racy) = out["0"]
+    (g1, h1), (uniq, left) = out["1"]
+    np.testing.assert_allclose(g1, g0, rtol=1e-12, atol=1e-12 * np.abs(g0).max())
+    np.testing.assert_allclose(h1, h0, rtol=1e-12, atol=1e-12 * np.abs(h0).max())
+    assert racy > 0 and left == 0 and uniq > 0, (racy, uniq, left)

@@ -48,6 +48,7 @@ from hzdjax import hybrid
 from hzdjax import model as hm
 from hzdjax.collocation.nlp import StageNLP
 from hzdjax.errors import ConfigError
+from hzdjax.model import spatial as sp
 from hzdjax.model.dynamics import (
     _crba,
     _rne,
@@ -240,11 +241,11 @@ class GaitProblem:
         tau_id = _rne(optd, kin, v, a, vel=vel)
         bm = bias_motion(optd, kin, v)
         sites = hm.all_sites(optd, kin)
-        Jc = sites.jac[self.site_st][self.rows_c]
-        p_st, p_sw = sites.pos[self.site_st], sites.pos[self.site_sw]
+        Jc = sp.take(sp.take(sites.jac, self.site_st), self.rows_c)
+        p_st, p_sw = sp.take(sites.pos, self.site_st), sp.take(sites.pos, self.site_sw)
         loops = loops_from_kinematics(optd, kin)
         Jl = loops.jac
-        dJc_v = point_bias_acc(bm, optd.site_body[self.site_st], p_st)[self.rows_c]
+        dJc_v = sp.take(point_bias_acc(bm, optd.site_body[self.site_st], p_st), self.rows_c)
         dJl_v = loops_bias_acc(optd, kin, bm)
         B = jnp.asarray(robot.B, q.dtype)
         f = self.mg
@@ -291,7 +292,7 @@ class GaitProblem:
     def _vc_acc(self, w, alpha, T, tau):
         """Virtual constraint at the acceleration level: T^2 a[out] - B''(tau)."""
         a = self.lay.split(w)[2]
-        return T**2 * a[self.out_idx] - bz.bezier(alpha, tau, 2)
+        return T**2 * sp.take(a, self.out_idx) - bz.bezier(alpha, tau, 2)
 
     @property
     def n_interval(self) -> int:
@@ -338,9 +339,9 @@ class GaitProblem:
         M = self.config.degree
         # start: stance foot pinned at the origin (horizontally), on the manifold
         pin = s0.pos[self.site_st][:1] if self.planar else s0.pos[self.site_st][:2]
-        y0 = q0[self.out_idx] - alpha[:, 0]
-        dy0 = T * v0[self.out_idx] - M * (alpha[:, 1] - alpha[:, 0])
-        vc_N = T**2 * aN[self.out_idx] - bz.bezier(alpha, 1.0, 2)
+        y0 = sp.take(q0, self.out_idx) - alpha[:, 0]
+        dy0 = T * sp.take(v0, self.out_idx) - M * (alpha[:, 1] - alpha[:, 0])
+        vc_N = T**2 * sp.take(aN, self.out_idx) - bz.bezier(alpha, 1.0, 2)
         # end: guard (swing foot on the ground), step length and width, foot flat, no yaw
         p_sw, R_sw = sN.pos[self.site_sw], sN.mat[self.site_sw]
         guard = [p_sw[2:3], p_sw[0:1] - L]
@@ -354,7 +355,7 @@ class GaitProblem:
         optd = opt.astype(qN.dtype)
         Mq = _crba(optd, kinN)
         J_imp = jnp.concatenate(
-            [sN.jac[self.site_sw][self.rows_sw], loops_from_kinematics(optd, kinN).jac], 0
+            [sp.take(sN.jac[self.site_sw], self.rows_sw), loops_from_kinematics(optd, kinN).jac], 0
         )
         m_tot = robot.opt.total_mass
         imp = jnp.concatenate(
@@ -522,11 +523,11 @@ class GaitProblem:
         n_ic = yb.shape[0] - ne - n_rest - self.n_cone
 
         def rest(v_nl, v_a):
-            full = wb.at[idx_nl].set(v_nl).at[idx_a].set(v_a)
+            full = sp.put(sp.put(wb, idx_nl, v_nl), idx_a, v_a)
             r, ic = self._bnd_rest(full[:nx], full[nx:], p)
             return jnp.concatenate([r, ic])
 
-        v_nl, v_a = wb[idx_nl], wb[idx_a]
+        v_nl, v_a = sp.take(wb, idx_nl), sp.take(wb, idx_a)
         y_r = jnp.concatenate([yb[ne : ne + n_rest], yb[yb.shape[0] - n_ic :]])
         if hessian:  # as in _node_derivs: Jacobian and Hessian from one forward pass
             both = _with_weighted_gradient(lambda v: rest(v, v_a), y_r)

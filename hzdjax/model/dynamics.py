@@ -46,7 +46,7 @@ def _crba(model: Model, kin: Kinematics) -> jnp.ndarray:
     dt = kin.cdof.dtype
     crb = jnp.einsum("bc,cij->bij", _mask(model, "subtree", dt), body_inertias(model, kin))
     # F[d] = crb(body of d) cdof[d];  M[d, e] = cdof[e] . F[d] for e an ancestor of d
-    F = jnp.einsum("dij,dj->di", crb[jnp.asarray(model.dof_body)], kin.cdof)
+    F = jnp.einsum("dij,dj->di", sp.take(crb, np.asarray(model.dof_body)), kin.cdof)
     lower = (F @ kin.cdof.T) * _mask(model, "dof_anc", dt)
     M = lower + lower.T - jnp.diag(jnp.diag(lower))
     return M + jnp.diag(model.dof_armature)
@@ -90,7 +90,7 @@ def _rne(model: Model, kin: Kinematics, qvel: jnp.ndarray, qacc=None, vel=None) 
     h = jnp.einsum("bij,bj->bi", I_O, cvel)
     f = jnp.einsum("bij,bj->bi", I_O, cacc) + sp.cross_force(cvel, h)
     f_sub = _mask(model, "subtree", dt) @ f  # force transmitted by each body's joint(s)
-    tau = jnp.sum(kin.cdof * f_sub[jnp.asarray(model.dof_body)], -1)
+    tau = jnp.sum(kin.cdof * sp.take(f_sub, np.asarray(model.dof_body)), -1)
     return tau if qacc is None else tau + model.dof_armature * qacc
 
 
@@ -111,14 +111,15 @@ def point_bias_acc(bm: BiasMotion, body, p_w: jnp.ndarray) -> jnp.ndarray:
     """(6,) J-dot v of a world point p fixed on ``body``: [linear; angular] acceleration at
     qacc = 0 ((k, 6) for k bodies (k,) and points (k, 3)). a_p = a_O + alpha x p + w x v_p
     (classical acceleration of a body point)."""
-    w, vO = bm.cvel[body, :3], bm.cvel[body, 3:]
-    al, aO = bm.cacc[body, :3], bm.cacc[body, 3:]
+    cv, ca = sp.take(bm.cvel, body), sp.take(bm.cacc, body)
+    w, vO, al, aO = cv[..., :3], cv[..., 3:], ca[..., :3], ca[..., 3:]
     v_p = vO + jnp.cross(w, p_w)
     return jnp.concatenate([aO + jnp.cross(al, p_w) + jnp.cross(w, v_p), al], -1)
 
 
 def point_velocity(bm: BiasMotion, body: int, p_w: jnp.ndarray) -> jnp.ndarray:
-    w, vO = bm.cvel[body, :3], bm.cvel[body, 3:]
+    cv = sp.take(bm.cvel, body)
+    w, vO = cv[..., :3], cv[..., 3:]
     return vO + jnp.cross(w, p_w)
 
 
@@ -184,7 +185,7 @@ def centroidal_momentum_matrix(model: Model, qpos: jnp.ndarray) -> jnp.ndarray:
     dt = qpos.dtype
     crb = jnp.einsum("bc,cij->bij", _mask(model, "subtree", dt), body_inertias(model, kin))
     # momentum about the origin: h_O = sum_b I_O,b cvel_b = sum_d crb(body d) cdof_d qvel_d
-    A_O = jnp.einsum("dij,dj->id", crb[jnp.asarray(model.dof_body)], kin.cdof)
+    A_O = jnp.einsum("dij,dj->id", sp.take(crb, np.asarray(model.dof_body)), kin.cdof)
     c = jnp.sum(model.body_mass[:, None] * kin.xi_pos, 0) / jnp.sum(model.body_mass)
     # shift the angular part to the COM: L_G = L_O - c x p
     L = A_O[:3] - jnp.cross(c[None, :], A_O[3:].T).T
@@ -243,8 +244,9 @@ def _loop_index(model: Model) -> _LoopIndex:
 def _loop_points(kin: Kinematics, li: _LoopIndex):
     """(L, 3) world positions of the loops' two anchors."""
     dt = kin.x_pos.dtype
-    p1 = kin.x_pos[li.body1] + sp.mat3vec(kin.x_mat[li.body1], jnp.asarray(li.anchor1, dt))
-    p2 = kin.x_pos[li.body2] + sp.mat3vec(kin.x_mat[li.body2], jnp.asarray(li.anchor2, dt))
+    a1, a2 = jnp.asarray(li.anchor1, dt), jnp.asarray(li.anchor2, dt)
+    p1 = sp.take(kin.x_pos, li.body1) + sp.mat3vec(sp.take(kin.x_mat, li.body1), a1)
+    p2 = sp.take(kin.x_pos, li.body2) + sp.mat3vec(sp.take(kin.x_mat, li.body2), a2)
     return p1, p2
 
 
@@ -252,7 +254,7 @@ def _by_kind(li: _LoopIndex, conn_rows, dist_rows):
     """Stack the connect loops' rows (Lc, 3, ...) and the distance loops' (Ld, ...) into
     loop order (nr, ...)."""
     out = jnp.concatenate([conn_rows.reshape(-1, *conn_rows.shape[2:]), dist_rows])
-    return out if li.order is None else out[li.order]
+    return out if li.order is None else sp.take(out, li.order)
 
 
 @sp.full_precision
@@ -275,11 +277,12 @@ def loops_from_kinematics(model: Model, kin: Kinematics) -> LoopState:
 
     J = jacp(li.body1, p1) - jacp(li.body2, p2)
     d = p1 - p2
-    dd, Jd = d[li.dist], J[li.dist]
+    dd, Jd = sp.take(d, li.dist), sp.take(J, li.dist)
     n = jnp.linalg.norm(dd, axis=-1)
     r_dist = n - jnp.asarray(li.length[li.dist], dt)
     J_dist = jnp.sum((dd / n[:, None])[:, :, None] * Jd, 1)
-    return LoopState(_by_kind(li, d[li.conn], r_dist), _by_kind(li, J[li.conn], J_dist))
+    return LoopState(_by_kind(li, sp.take(d, li.conn), r_dist),
+                     _by_kind(li, sp.take(J, li.conn), J_dist))  # fmt: skip
 
 
 @sp.full_precision
@@ -294,10 +297,11 @@ def loops_bias_acc(model: Model, kin: Kinematics, bm: BiasMotion) -> jnp.ndarray
     a = point_bias_acc(bm, li.body1, p1)[:, :3] - point_bias_acc(bm, li.body2, p2)[:, :3]
     # r = |d| - L:  d/dt (d^ . d_dot) = d^ . d_ddot + (|d_dot|^2 - (d^ . d_dot)^2) / |d|
     k = li.dist
-    d = (p1 - p2)[k]
-    dd = point_velocity(bm, li.body1[k], p1[k]) - point_velocity(bm, li.body2[k], p2[k])
+    d = sp.take(p1 - p2, k)
+    dd = (point_velocity(bm, li.body1[k], sp.take(p1, k))
+          - point_velocity(bm, li.body2[k], sp.take(p2, k)))  # fmt: skip
     n = jnp.linalg.norm(d, axis=-1)
     dh = d / n[:, None]
     hd = jnp.sum(dh * dd, -1)
-    a_dist = jnp.sum(dh * a[k], -1) + (jnp.sum(dd * dd, -1) - hd**2) / n
-    return _by_kind(li, a[li.conn], a_dist)
+    a_dist = jnp.sum(dh * sp.take(a, k), -1) + (jnp.sum(dd * dd, -1) - hd**2) / n
+    return _by_kind(li, sp.take(a, li.conn), a_dist)

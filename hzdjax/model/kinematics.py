@@ -108,7 +108,7 @@ def _chain_offsets(chains, R_b, p_b):
     one = [i for i, c in enumerate(chains) if len(c) == 1]
     if one:
         b = np.array([chains[i][0] for i in one])
-        R, p = R.at[np.array(one)].set(R_b[b]), p.at[np.array(one)].set(p_b[b])
+        R, p = sp.put(R, np.array(one), sp.take(R_b, b)), sp.put(p, np.array(one), sp.take(p_b, b))
     for i, c in enumerate(chains):
         if len(c) > 1:
             Ri, pi = R_b[c[0]], p_b[c[0]]
@@ -137,7 +137,7 @@ def _local_transforms(model: Model, nd: _Nodes, qpos):
         adr = np.asarray(model.jnt_qposadr)[j]
         jpos, axis = model.jnt_pos[j], model.jnt_axis[j]
         if t in (HINGE, SLIDE):
-            x = qpos[adr] - model.qpos0[adr]
+            x = sp.take(qpos, adr) - model.qpos0[adr]
             if t == HINGE:
                 R = _rodrigues(axis, x)
                 p = jpos - sp.mat3vec(R, jpos)  # rotation about the anchor
@@ -146,15 +146,15 @@ def _local_transforms(model: Model, nd: _Nodes, qpos):
                 p = axis * x[:, None]
         else:
             off = 3 if t == FREE else 0
-            quat = sp.quat_normalize(qpos[adr[:, None] + off + np.arange(4)])
+            quat = sp.quat_normalize(sp.take(qpos, adr[:, None] + off + np.arange(4)))
             R = sp.quat_to_mat(quat)
             if t == FREE:
-                p = qpos[adr[:, None] + np.arange(3)]
+                p = sp.take(qpos, adr[:, None] + np.arange(3))
             else:
                 p = jpos - sp.mat3vec(R, jpos)
         Rs.append(R)
         ps.append(p)
-    return jnp.concatenate(Rs)[nd.perm], jnp.concatenate(ps)[nd.perm]
+    return sp.take(jnp.concatenate(Rs), nd.perm), sp.take(jnp.concatenate(ps), nd.perm)
 
 
 def _compose_to_root(parent: np.ndarray, R, p):
@@ -169,8 +169,8 @@ def _compose_to_root(parent: np.ndarray, R, p):
     anc = np.asarray(parent).copy()
     anc[0] = 0
     while np.any(anc != 0):
-        Ra = R[anc]
-        R, p = sp.mat3mul(Ra, R), p[anc] + sp.mat3vec(Ra, p)
+        Ra = sp.take(R, anc)
+        R, p = sp.mat3mul(Ra, R), sp.take(p, anc) + sp.mat3vec(Ra, p)
         anc = anc[anc]
     return R, p
 
@@ -190,13 +190,13 @@ def forward_kinematics(model: Model, qpos: jnp.ndarray) -> Kinematics:
     x_mat = jnp.zeros((model.nbody, 3, 3), dt)
     x_pos = jnp.zeros((model.nbody, 3), dt)
     jb = np.flatnonzero(nd.body_node >= 0)
-    x_mat = x_mat.at[jb].set(R[nd.body_node[jb]])
-    x_pos = x_pos.at[jb].set(p[nd.body_node[jb]])
+    x_mat = sp.put(x_mat, jb, sp.take(R, nd.body_node[jb]))
+    x_pos = sp.put(x_pos, jb, sp.take(p, nd.body_node[jb]))
     if len(nd.fixed_body):
         Rc, pc = _chain_offsets(nd.fixed_chain, R_b, p_b)
-        Rf, pf = R[nd.fixed_node], p[nd.fixed_node]
-        x_mat = x_mat.at[nd.fixed_body].set(sp.mat3mul(Rf, Rc))
-        x_pos = x_pos.at[nd.fixed_body].set(pf + sp.mat3vec(Rf, pc))
+        Rf, pf = sp.take(R, nd.fixed_node), sp.take(p, nd.fixed_node)
+        x_mat = sp.put(x_mat, nd.fixed_body, sp.mat3mul(Rf, Rc))
+        x_pos = sp.put(x_pos, nd.fixed_body, pf + sp.mat3vec(Rf, pc))
     xi_pos = x_pos + sp.mat3vec(x_mat, model.body_ipos)
     xi_mat = sp.mat3mul(x_mat, sp.quat_to_mat(model.body_iquat))
     cdof = _cdof(model, nd, R, p, R_off, p_off, x_mat)
@@ -218,10 +218,12 @@ def _cdof(model: Model, nd: _Nodes, R, p, R_off, p_off, x_mat) -> jnp.ndarray:
         j = nd.jnt[n]
         par = nd.parent[n]
         if t in (HINGE, SLIDE):  # axis and anchor in the frame before the joint moves
-            R_pre = sp.mat3mul(R[par], R_off[n])
+            Rp = sp.take(R, par)
+            R_pre = sp.mat3mul(Rp, sp.take(R_off, n))
             axis = sp.mat3vec(R_pre, model.jnt_axis[j])
             if t == HINGE:
-                anchor = p[par] + sp.mat3vec(R[par], p_off[n]) + sp.mat3vec(R_pre, model.jnt_pos[j])
+                anchor = (sp.take(p, par) + sp.mat3vec(Rp, sp.take(p_off, n))
+                          + sp.mat3vec(R_pre, model.jnt_pos[j]))  # fmt: skip
                 rows.append(jnp.concatenate([axis, jnp.cross(anchor, axis)], -1))
             else:
                 rows.append(jnp.concatenate([jnp.zeros_like(axis), axis], -1))
@@ -229,8 +231,10 @@ def _cdof(model: Model, nd: _Nodes, R, p, R_off, p_off, x_mat) -> jnp.ndarray:
             b = np.asarray(model.jnt_body)[j]
             k = nd.dof_comp[d]
             rot = (k - 3) if t == FREE else k
-            axis = x_mat[b, :, np.maximum(rot, 0)]
-            piv = p[n] if t == FREE else p[n] + sp.mat3vec(R[n], model.jnt_pos[j])
+            cols = jnp.swapaxes(x_mat, 1, 2).reshape(-1, 3)  # x_mat[b, :, c] = cols[3 b + c]
+            axis = sp.take(cols, 3 * b + np.maximum(rot, 0))
+            pn = sp.take(p, n)
+            piv = pn if t == FREE else pn + sp.mat3vec(sp.take(R, n), model.jnt_pos[j])
             ang = jnp.concatenate([axis, jnp.cross(piv, axis)], -1)
             if t == FREE:
                 e = jnp.eye(3, dtype=dt)[np.minimum(k, 2)]
@@ -238,7 +242,7 @@ def _cdof(model: Model, nd: _Nodes, R, p, R_off, p_off, x_mat) -> jnp.ndarray:
                 ang = jnp.where((k < 3)[:, None], lin, ang)
             rows.append(ang)
         order.append(d)
-    return jnp.concatenate(rows)[np.argsort(np.concatenate(order))]
+    return sp.take(jnp.concatenate(rows), np.argsort(np.concatenate(order)))
 
 
 class Pose(NamedTuple):
@@ -287,9 +291,10 @@ class Sites(NamedTuple):
 def all_sites(model: Model, kin: Kinematics) -> Sites:
     """Poses and Jacobians of every site from one forward-kinematics result."""
     model = model.astype(kin.cdof.dtype)
-    b = jnp.asarray(model.site_body, int)
-    pos = kin.x_pos[b] + sp.mat3vec(kin.x_mat[b], model.site_pos)
-    mat = kin.x_mat[b] @ sp.quat_to_mat(model.site_quat)
+    b = np.asarray(model.site_body, int)
+    xm = sp.take(kin.x_mat, b)
+    pos = sp.take(kin.x_pos, b) + sp.mat3vec(xm, model.site_pos)
+    mat = xm @ sp.quat_to_mat(model.site_quat)
     mask = jnp.asarray(model.masks.body_dof[np.asarray(model.site_body, int)], kin.cdof.dtype)
     ang, lin = kin.cdof[:, :3], kin.cdof[:, 3:]  # (nv, 3)
     jacp = lin[None] + jnp.cross(ang[None], pos[:, None, :])  # (nsite, nv, 3)

@@ -10,9 +10,63 @@ Notation:
 from __future__ import annotations
 
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+
+def deterministic() -> bool:
+    """Whether gathers with repeated indices differentiate deterministically (:func:`take`):
+    the environment variable ``HZDJAX_DETERMINISTIC`` set to anything but ``0``, read when a
+    function is traced (so set it before the first solve)."""
+    return os.environ.get("HZDJAX_DETERMINISTIC", "0") not in ("", "0")
+
+
+def take(x: jnp.ndarray, idx) -> jnp.ndarray:
+    """``x[idx]`` along axis 0 for a static (numpy) integer index array of any shape.
+
+    In reverse mode a gather differentiates into a scatter-add into x's shape, which XLA's
+    GPU backend does with atomic adds: where an index repeats, the order of its sum, and so
+    its rounding, varies from run to run (the GPU's solves were not bitwise repeatable,
+    H200, 2026-12-24). With :func:`deterministic`, unique indices are declared unique (a
+    scatter without atomics) and repeated ones differentiate through a one-hot matrix
+    product, whose transpose is a product too: the same values to rounding, the same bits
+    every run. Otherwise plain ``x[idx]``."""
+    if not deterministic() or isinstance(idx, jax.Array):  # traced indices: as they are
+        return x[idx]
+    x, idx = jnp.asarray(x), np.asarray(idx)
+    n = x.shape[0]
+    flat = np.where(idx < 0, idx + n, idx).reshape(-1)
+    if np.unique(flat).size == flat.size:
+        return x.at[idx].get(unique_indices=True)
+    onehot = np.zeros((flat.size, n))
+    onehot[np.arange(flat.size), flat] = 1.0
+
+    @jax.custom_jvp
+    def gather(x):
+        return x[idx]
+
+    @gather.defjvp
+    def gather_jvp(primals, tangents):
+        (x,), (t,) = primals, tangents
+        dt = jnp.tensordot(jnp.asarray(onehot, t.dtype), t, axes=(1, 0))
+        return x[idx], dt.reshape(idx.shape + t.shape[1:])
+
+    return gather(x)
+
+
+def put(x: jnp.ndarray, idx, v: jnp.ndarray) -> jnp.ndarray:
+    """``x.at[idx].set(v)`` for static (numpy) indices along axis 0 that do not repeat; with
+    :func:`deterministic` declared unique, so that its derivatives are plain scatters and
+    gathers (jax differentiates a scatter whose indices may repeat through scatter-adds)."""
+    if not deterministic():
+        return x.at[idx].set(v)
+    x, idx = jnp.asarray(x), np.asarray(idx)
+    if np.unique(idx).size != idx.size:
+        raise ValueError(f"put: indices repeat: {idx.tolist()}")
+    return x.at[idx].set(v, unique_indices=True)
 
 
 def full_precision(f):

@@ -1,0 +1,115 @@
+"""Run-to-run reproducibility of the batched JAX solver: one grid solved several times by the
+same compiled programs, every solution compared bit for bit with the first run's.
+
+    python benchmarks/bench_repeat.py [--robot digit] [--steps 0.15 0.45 11]
+        [--speeds 0.3 1.0 11] [--runs 3] [--tol 1e-4] [--out benchmarks/results/repeat-<robot>.json]
+
+Prints a table and writes JSON: per run the wall time, the largest and summed iteration
+counts, and against the first run the points whose primal solution is bitwise equal, whose
+iteration count is equal, and the largest relative objective difference. What it measures is
+the mode it runs in, stated in the output: ``HZDJAX_DETERMINISTIC`` (the dynamics' gathers with
+repeated indices differentiated through one-hot products: :func:`hzdjax.model.spatial.take`)
+and ``XLA_FLAGS`` (``--xla_gpu_deterministic_ops=true``: XLA's own deterministic scatters), so
+compare modes by running it once in each (``benchmarks/gpu/repeat.sh``). The tail compaction is
+off: every iteration of every run is the chunk's own program.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_solve import REPO, _run_info, _write_json, grid  # noqa: E402
+
+import hzdjax  # noqa: E402
+from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess_batch  # noqa: E402
+from hzdjax.model.spatial import deterministic  # noqa: E402
+from hzdjax.solver import ipm  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--robot", default="digit")
+    ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
+    ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
+    ap.add_argument("--intervals", type=int, default=10)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--max-iter", type=int, default=500)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    if args.runs < 2:
+        ap.error(f"--runs: at least 2 to compare, got {args.runs}")
+    jax.config.update("jax_enable_x64", True)
+    hzdjax.enable_compilation_cache()
+    robot = hzdjax.load_robot(args.robot)
+    prob = GaitProblem(robot, GaitConfig(n_intervals=args.intervals))
+    pts, P = grid(args, prob)
+    Z0 = np.asarray(generic_guess_batch(prob, P))
+    o = ipm.IpmOptions(tol=args.tol, max_iter=args.max_iter)
+    solver = ipm.IpmSolver(prob.nlp, P[0], o, tail=0)
+    t = time.perf_counter()
+    solver.compile(Z0, P)
+    t_compile = time.perf_counter() - t
+    mode = {"HZDJAX_DETERMINISTIC": deterministic(), "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    print(f"{args.robot}: {len(pts)} points, compiled in {t_compile:.1f} s; mode {mode}",
+          flush=True)  # fmt: skip
+    runs, first = [], None
+    for r in range(args.runs):
+        t = time.perf_counter()
+        sols = solver.solve_batch(Z0, P)
+        wall = time.perf_counter() - t
+        it = np.array([s.iterations for s in sols])
+        obj = np.array([s.objective for s in sols])
+        z = np.stack([np.asarray(s.z) for s in sols])
+        row = {"run": r, "wall_s": wall, "max_iterations": int(it.max()),
+               "sum_iterations": int(it.sum()), "s_per_iteration": wall / max(int(it.max()), 1),
+               "converged": sum(s.status.word == "converged" for s in sols)}  # fmt: skip
+        if first is None:
+            first = (it, obj, z)
+        else:
+            row.update(
+                z_bitwise_equal=int(np.sum(np.all(z == first[2], axis=1))),
+                iterations_equal=int(np.sum(it == first[0])),
+                objective_max_rel_diff=float(
+                    np.max(np.abs(obj - first[1]) / np.maximum(np.abs(first[1]), 1e-300))
+                ),
+            )
+        runs.append(row)
+    B = len(pts)
+    print(f"{'run':>4} {'wall s':>8} {'max it':>7} {'sum it':>7} {'s / it':>7} "
+          f"{'z bitwise':>10} {'its equal':>10} {'max rel obj diff':>17}")  # fmt: skip
+    for row in runs:
+        cmp = (
+            ""
+            if row["run"] == 0
+            else (
+                f"{row['z_bitwise_equal']:>6} / {B:<3}{row['iterations_equal']:>6} / {B:<3} "
+                f"{row['objective_max_rel_diff']:>17.1e}"
+            )
+        )
+        print(f"{row['run']:>4} {row['wall_s']:>8.2f} {row['max_iterations']:>7} "
+              f"{row['sum_iterations']:>7} {row['s_per_iteration']:>7.3f} {cmp}")  # fmt: skip
+    dev = jax.devices()[0]
+    res = {"robot": robot.name, "points": B, "targets": [list(map(float, p)) for p in pts],
+           "device": str(dev.device_kind), "platform": dev.platform, "mode": mode,
+           "tol": args.tol, "compile_s": t_compile, "runs": runs,
+           "repeatable": all(r.get("z_bitwise_equal", B) == B for r in runs),
+           **_run_info()}  # fmt: skip
+    out = Path(args.out or REPO / f"benchmarks/results/repeat-{robot.name}-{dev.platform}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _write_json(out, res)
+    print(f"bitwise repeatable: {res['repeatable']}; wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
