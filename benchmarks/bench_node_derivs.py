@@ -40,12 +40,10 @@ import time
 MODES = ("primal", "jac", "grad", "hess", "hess0", "revfwd")
 
 
-def ops_by_line(text: str, top: int = 15) -> tuple[int, list]:
-    """(number of operations, [(hzdjax file:line, operations)] most first) of a lowered
-    program's StableHLO text with its debug locations (``as_text(debug_info=True)``): each
-    operation goes to the innermost hzdjax frame of its location ("?" where it has none:
-    jax's own, constants, helpers outlined as functions)."""
-    import collections
+def hzdjax_locator(text: str):
+    """f(loc ref) -> the innermost hzdjax file:line of that debug location in a lowered
+    program's StableHLO text (``as_text(debug_info=True)``), or None (jax's own, constants,
+    helpers outlined as functions)."""
     import re
 
     locs = dict(re.findall(r"^#(loc\d+) = loc\((.*)\)$", text, re.M))
@@ -61,6 +59,18 @@ def ops_by_line(text: str, top: int = 15) -> tuple[int, list]:
                 return found
         return None
 
+    return hzdjax_line
+
+
+def ops_by_line(text: str, top: int = 15) -> tuple[int, list]:
+    """(number of operations, [(hzdjax file:line, operations)] most first) of a lowered
+    program's StableHLO text with its debug locations (``as_text(debug_info=True)``): each
+    operation goes to the innermost hzdjax frame of its location ("?" where it has none:
+    jax's own, constants, helpers outlined as functions)."""
+    import collections
+    import re
+
+    hzdjax_line = hzdjax_locator(text)
     count, n = collections.Counter(), 0
     for line in text.splitlines():
         if not re.search(r'= "?(stablehlo|chlo)\.\w+', line):

@@ -23,28 +23,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import hzdjax
-from hzdjax.collocation import GaitConfig, GaitProblem
-from hzdjax.model.spatial import deterministic
-from hzdjax.solver import ipm
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_node_derivs import hzdjax_locator  # noqa: E402
+
+import hzdjax  # noqa: E402
+from hzdjax.collocation import GaitConfig, GaitProblem  # noqa: E402
+from hzdjax.model.spatial import deterministic  # noqa: E402
+from hzdjax.solver import ipm  # noqa: E402
 
 
 def scatters(text: str) -> tuple[int, collections.Counter]:
     """(scatters, Counter of (output shape, our source line) of the scatter-adds whose
     indices are not declared unique) in a program's StableHLO text with debug info."""
-    locs = dict(re.findall(r"^#(loc\d+) = loc\((.*)\)$", text, re.M))
-
-    def ours(ref, depth=0):  # the first hzdjax/... file:line in a location's chain
-        s = locs.get(ref, "")
-        hit = re.findall(r'"[^"]*hzdjax/([^"]+)":(\d+)', s)
-        if hit:
-            return f"{hit[0][0]}:{hit[0][1]}"
-        for sub in re.findall(r"#(loc\d+)", s) if depth < 30 else ():
-            f = ours(sub, depth + 1)
-            if f:
-                return f
-        return ""
-
+    ours = hzdjax_locator(text)
     lines, n, racy, i = text.splitlines(), 0, collections.Counter(), 0
     while i < len(lines):
         if '"stablehlo.scatter"' not in lines[i]:
@@ -57,7 +49,7 @@ def scatters(text: str) -> tuple[int, collections.Counter]:
         if "stablehlo.add" in body and "unique_indices = true" not in body:
             shape = re.search(r"-> tensor<([0-9x]+)x\w+>", lines[j])
             ref = re.search(r"loc\(#(loc\d+)\)\s*$", lines[j])
-            racy[(shape.group(1) if shape else "?", ours(ref.group(1)) if ref else "")] += 1
+            racy[(shape.group(1) if shape else "?", (ours(ref.group(1)) if ref else "") or "")] += 1
         i = j + 1
     return n, racy
 
