@@ -288,7 +288,8 @@ def main(argv=None) -> int:
         help="stop waiting for the IPOPT pool after S s (0: no limit)",
     )
     ap.add_argument("--no-profile", action="store_true")
-    ap.add_argument("--repeat", action="store_true", help="time a second, warm solve")
+    ap.add_argument("--repeat", action="store_true", help="time a second, warm solve (every "
+                    "program compiled: the tail batch's waited for first)")  # fmt: skip
     ap.add_argument("--stream", action="store_true",
                     help="with --chunk below the grid's size: one batch of --chunk slots, each "
                          "taking the next point as its own stops (IpmSolver.solve_stream), "
