@@ -96,11 +96,12 @@ class GaitConfig:
     # node Hessians push this many tangent directions at a time (0: all at once); a memory
     # knob with the same values: Digit's 21 node Hessians need 371 MB of working memory at
     # once, 48 MB in chunks of 12 (XLA CPU buffer assignment), and ran no slower on the CPU.
-    # 24: four groups of a Digit node's 96 variables; on an H200 (2026-12-24, batch 121) the
-    # node-derivative program took 106.6 ms against 118.6 ms at 16 and 102.1 ms at once,
-    # with 34.7 MB a gait of temporaries (21.9 at 16, 151.5 at once), below the rest of the
-    # iteration's 45.3 MB, the solver's peak
-    hessian_chunk: int = 24
+    # On a GPU 24 is faster (four groups of a Digit node's 96 variables, the intervals' 361
+    # at once; H200, 2026-12-24, batch 121: the node-derivative program 106.6 ms against
+    # 118.6 at 16, 34.7 MB a gait of temporaries against 21.9, below the rest of the
+    # iteration's 45.3, the solver's peak): the Digit sweeps and bench_solve.py set it. On
+    # this project's 2-core CPU 24 compiled slower (the Digit gait tests 305 s against 266)
+    hessian_chunk: int = 16
     # the solvers' internal objective factor (None: OBJECTIVE_SCALE of the cost, filled in
     # at construction, so equal settings give equal configs); reported costs are unscaled
     objective_scale: float | None = None

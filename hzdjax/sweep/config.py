@@ -111,7 +111,7 @@ class Collocation(_Model):
     intervals: StrictInt = Field(10, ge=2)
     scheme: Literal["hermite_simpson", "trapezoidal"] = "hermite_simpson"
     degree: StrictInt = Field(5, ge=3)
-    hessian_chunk: StrictInt = Field(24, ge=0)  # tangents at a time in node Hessians (memory)
+    hessian_chunk: StrictInt = Field(16, ge=0)  # tangents at a time in node Hessians (memory)
 
 
 class Limits(_Model):
