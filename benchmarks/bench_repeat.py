@@ -2,7 +2,8 @@
 same compiled programs, every solution compared bit for bit with the first run's.
 
     python benchmarks/bench_repeat.py [--robot digit] [--steps 0.15 0.45 11]
-        [--speeds 0.3 1.0 11] [--runs 3] [--tol 1e-4] [--out benchmarks/results/repeat-<robot>.json]
+        [--speeds 0.3 1.0 11] [--runs 3] [--tol 1e-4] [--hessian-chunk 24]
+        [--out benchmarks/results/repeat-<robot>-<platform>.json]
 
 Prints a table and writes JSON: per run the wall time, the largest and summed iteration
 counts, and against the first run the points whose primal solution is bitwise equal, whose
@@ -41,6 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
     ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
     ap.add_argument("--intervals", type=int, default=10)
+    ap.add_argument("--hessian-chunk", type=int, default=24, help="as bench_solve.py's")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--tol", type=float, default=1e-4)
     ap.add_argument("--max-iter", type=int, default=500)
@@ -51,7 +53,8 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     hzdjax.enable_compilation_cache()
     robot = hzdjax.load_robot(args.robot)
-    prob = GaitProblem(robot, GaitConfig(n_intervals=args.intervals))
+    prob = GaitProblem(robot, GaitConfig(n_intervals=args.intervals,
+                                         hessian_chunk=args.hessian_chunk))  # fmt: skip
     pts, P = grid(args, prob)
     Z0 = np.asarray(generic_guess_batch(prob, P))
     o = ipm.IpmOptions(tol=args.tol, max_iter=args.max_iter)
