@@ -8,10 +8,11 @@ same compiled programs, every solution compared bit for bit with the first run's
 Prints a table and writes JSON: per run the wall time, the largest and summed iteration
 counts, and against the first run the points whose primal solution is bitwise equal, whose
 iteration count is equal, and the largest relative objective difference. What it measures is
-the mode it runs in, stated in the output: ``HZDJAX_DETERMINISTIC`` (the dynamics' gathers with
-repeated indices differentiated through one-hot products: :func:`hzdjax.model.spatial.take`)
-and ``XLA_FLAGS`` (``--xla_gpu_deterministic_ops=true``: XLA's own deterministic scatters), so
-compare modes by running it once in each (``benchmarks/gpu/repeat.sh``). The tail compaction is
+the mode it runs in, stated in the output: ``HZDJAX_DETERMINISTIC`` (on by default: the
+dynamics' gathers with repeated indices differentiated through one-hot products,
+:func:`hzdjax.model.spatial.take`; ``0``: plain gathers) and ``XLA_FLAGS``
+(``--xla_gpu_deterministic_ops=true``: XLA's own deterministic scatters), so compare modes by
+running it once in each (``benchmarks/gpu/repeat.sh``). The tail compaction is
 off: every iteration of every run is the chunk's own program.
 """
 

@@ -42,6 +42,7 @@ import numpy as np
 
 import hzdjax
 from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess_batch
+from hzdjax.model import spatial
 from hzdjax.solver import ipm, kkt
 
 REPO = Path(__file__).resolve().parent.parent
@@ -55,9 +56,11 @@ def grid(args, prob):
 
 
 def _run_info() -> dict:
-    """Versions, XLA flags and date: the part of every result that says where it ran."""
+    """Versions, XLA flags, the gathers' mode and date: the part of every result that says
+    where and how it ran."""
     return {"versions": {"jax": jax.__version__, "python": platform.python_version()},
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "deterministic": spatial.deterministic(),  # HZDJAX_DETERMINISTIC
             "date": datetime.datetime.now().isoformat(timespec="seconds")}  # fmt: skip
 
 

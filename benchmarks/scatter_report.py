@@ -6,8 +6,9 @@ the order of its sum varies from run to run), the count by output shape and sour
 
     python benchmarks/scatter_report.py [--robot digit] [--batch 3] [--out FILE.json]
 
-Run it with ``HZDJAX_DETERMINISTIC=1`` to see what :func:`hzdjax.model.spatial.take` leaves
-(lowering only, nothing is compiled or run; Digit: ~2 min on a 2-core CPU).
+By default it shows what :func:`hzdjax.model.spatial.take` leaves (``HZDJAX_DETERMINISTIC``
+on, the default since 2026-12-24); with ``HZDJAX_DETERMINISTIC=0`` the plain gathers'
+scatter-adds (lowering only, nothing is compiled or run; Digit: ~2 min on a 2-core CPU).
 """
 
 from __future__ import annotations

@@ -326,6 +326,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        from hzdjax.model.spatial import deterministic
+
+        deterministic()  # HZDJAX_DETERMINISTIC checked before anything is traced or written
         return int(args.func(args) or 0)
     except HzdError as e:
         print(f"hzdjax: error: {e}", file=sys.stderr)

@@ -188,6 +188,12 @@ def test_bad_command_line_value(tmp_path, capsys):
     assert "command line: --chunk: " in line
 
 
+def test_bad_environment_value(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("HZDJAX_DETERMINISTIC", "maybe")
+    _, line = _run_bad(tmp_path, capsys, BASE)
+    assert "environment: HZDJAX_DETERMINISTIC: 'maybe': expected 1" in line, line
+
+
 DIGIT_W = {"robot": "digit", "grid": {"step_length": {"values": [0.3]}, "speed": {"values": [0.6]}}}
 WIDTH_CASES = {  # config changes, the field named (None: accepted); the least gap is 0.1 m
     "axis_on_gap": ({"grid__step_width": {"linspace": [0.1, 0.2, 3]}}, "grid.step_width.linspace"),

@@ -1,16 +1,18 @@
 # Run-to-run reproducibility on the GPU machine (bench_repeat.py: the 11 x 11 Digit grid
 # solved RUNS times, default 3, by the same programs, compared bit for bit), one process a
-# mode: MODES (default "default det"): default, det (HZDJAX_DETERMINISTIC=1: the repeated
-# gathers' derivatives by one-hot products), xla (XLA_FLAGS=--xla_gpu_deterministic_ops=true:
-# 5.7x slower on an H200, 2026-12-24); logs and JSON into $OUT.
+# mode: MODES (default "plain det"): det (HZDJAX_DETERMINISTIC=1, the default since
+# 2026-12-24: the repeated gathers' derivatives by one-hot products), plain
+# (HZDJAX_DETERMINISTIC=0: plain gathers, whose derivatives are atomic scatter-adds), xla
+# (plain, with XLA_FLAGS=--xla_gpu_deterministic_ops=true: 5.7x slower on an H200,
+# 2026-12-24); logs and JSON into $OUT.
 source benchmarks/gpu/env.sh || exit 1
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-for mode in ${MODES:-default det}; do
+for mode in ${MODES:-plain det}; do
   case $mode in
-    default) envs=() ;;
+    plain) envs=(HZDJAX_DETERMINISTIC=0) ;;
     det) envs=(HZDJAX_DETERMINISTIC=1) ;;
-    xla) envs=(XLA_FLAGS=--xla_gpu_deterministic_ops=true) ;;
-    *) echo "repeat.sh: MODES: unknown mode '$mode' (default, det, xla)"; exit 2 ;;
+    xla) envs=(HZDJAX_DETERMINISTIC=0 XLA_FLAGS=--xla_gpu_deterministic_ops=true) ;;
+    *) echo "repeat.sh: MODES: unknown mode '$mode' (plain, det, xla)"; exit 2 ;;
   esac
   env "${envs[@]}" timeout "$(left)" python3 benchmarks/bench_repeat.py --runs "${RUNS:-3}" \
     --out "$OUT/repeat-$mode.json" 2>&1 | tee "$OUT/repeat-$mode.log" | grep -v "^  \|Delay kernel" | tail -n 8

@@ -16,12 +16,28 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hzdjax.errors import HzdError
+
+_SWITCH = {"1": True, "true": True, "on": True, "yes": True,
+           "0": False, "false": False, "off": False, "no": False}  # fmt: skip
+
 
 def deterministic() -> bool:
     """Whether gathers with repeated indices differentiate deterministically (:func:`take`):
-    the environment variable ``HZDJAX_DETERMINISTIC`` set to anything but ``0``, read when a
-    function is traced (so set it before the first solve)."""
-    return os.environ.get("HZDJAX_DETERMINISTIC", "0") not in ("", "0")
+    yes unless the environment variable ``HZDJAX_DETERMINISTIC`` is ``0`` (or false, off,
+    no); read when a function is traced, so set it before the first solve. On by default
+    since 2026-12-24: on an H100 the 11 x 11 Digit grid solved three times by the same
+    programs gave bitwise equal solutions (not one of 121 without it), 0.382-0.392 s an
+    iteration against 0.386-0.396 (``benchmarks/gpu/repeat.sh``). Another value: a
+    :class:`~hzdjax.errors.HzdError` naming the variable."""
+    raw = os.environ.get("HZDJAX_DETERMINISTIC", "")
+    v = raw.strip().lower()
+    if not v:
+        return True
+    if v not in _SWITCH:
+        raise HzdError("environment", "HZDJAX_DETERMINISTIC",
+                       f"{raw!r}: expected 1 (on, the default) or 0 (off)")  # fmt: skip
+    return _SWITCH[v]
 
 
 def take(x: jnp.ndarray, idx) -> jnp.ndarray:
