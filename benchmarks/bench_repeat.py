@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_solve import REPO, _run_info, _write_json, grid  # noqa: E402
+from bench_solve import HESSIAN_CHUNK, REPO, _run_info, _write_json, grid  # noqa: E402
 
 import hzdjax  # noqa: E402
 from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess_batch  # noqa: E402
@@ -47,7 +47,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
     ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
     ap.add_argument("--intervals", type=int, default=10)
-    ap.add_argument("--hessian-chunk", type=int, default=24, help="as bench_solve.py's")
+    ap.add_argument("--hessian-chunk", type=int, default=HESSIAN_CHUNK,
+                    help=f"as bench_solve.py's (default {HESSIAN_CHUNK})")  # fmt: skip
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--tol", type=float, default=1e-4)
     ap.add_argument("--max-iter", type=int, default=500)

@@ -46,6 +46,7 @@ from hzdjax.model import spatial
 from hzdjax.solver import ipm, kkt
 
 REPO = Path(__file__).resolve().parent.parent
+HESSIAN_CHUNK = 24  # the Digit sweeps' value (sweeps/digit_*.yaml): faster on a GPU than 16
 
 
 def grid(args, prob):
@@ -268,9 +269,10 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
     ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
     ap.add_argument("--intervals", type=int, default=10)
-    ap.add_argument("--hessian-chunk", type=int, default=24,
-                    help="tangents per group of the node Hessians (0: all at once; default 24, "
-                    "the Digit sweeps' value, faster on a GPU than GaitConfig's 16)")  # fmt: skip
+    ap.add_argument("--hessian-chunk", type=int, default=HESSIAN_CHUNK,
+                    help="tangents per group of the node Hessians (0: all at once; default "
+                    f"{HESSIAN_CHUNK}, the Digit sweeps' value, faster on a GPU than "
+                    f"GaitConfig's {GaitConfig.hessian_chunk})")  # fmt: skip
     ap.add_argument("--chunk", type=int, default=None)
     ap.add_argument("--max-iter", type=int, default=500)
     ap.add_argument("--tol", type=float, default=1e-8, help="optimality tolerance")
