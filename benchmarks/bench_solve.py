@@ -294,8 +294,10 @@ def main(argv=None) -> int:
         help="stop waiting for the IPOPT pool after S s (0: no limit)",
     )
     ap.add_argument("--no-profile", action="store_true")
-    ap.add_argument("--repeat", action="store_true", help="time a second, warm solve (every "
-                    "program compiled: the tail batch's waited for first)")  # fmt: skip
+    ap.add_argument("--repeat", type=int, nargs="?", const=1, default=0, metavar="N",
+                    help="time N (default 1) more, warm solves after the first (every program "
+                    "compiled: the tail batch's waited for first); the last is the warm "
+                    "figure")  # fmt: skip
     ap.add_argument("--stream", action="store_true",
                     help="with --chunk below the grid's size: one batch of --chunk slots, each "
                          "taking the next point as its own stops (IpmSolver.solve_stream), "
@@ -482,7 +484,7 @@ def main(argv=None) -> int:
     tail_first, tail_programs = solver.last_tail, solver.last_tail_programs
     print(f"first solve {t_first:.1f} s (tail compaction: {tail_first}; the tail's programs "
           f"at the end: {tail_programs})", flush=True)  # fmt: skip
-    tail_wait = None
+    tail_wait, repeats = None, []
     if args.repeat:
         # warm: every program compiled, the tail batch's too (compiled in the background
         # beside the first call, which it may not have been ready for): waited for here
@@ -492,10 +494,12 @@ def main(argv=None) -> int:
         if tail_times:
             print(f"waited {tail_wait['waited_s']:.1f} s for the tail batch's programs "
                   f"({tail_times['batch']} points) before the repeat", flush=True)  # fmt: skip
-        t2 = time.perf_counter()
-        sols = (solver.solve_stream(Z0, P, batch=chunk) if args.stream
-                else solver.solve_batch(Z0, P, chunk=chunk))  # fmt: skip
-        print(f"repeat {time.perf_counter() - t2:.1f} s (tail: {solver.last_tail})", flush=True)
+        for _ in range(args.repeat):
+            t2 = time.perf_counter()
+            sols = (solver.solve_stream(Z0, P, batch=chunk) if args.stream
+                    else solver.solve_batch(Z0, P, chunk=chunk))  # fmt: skip
+            repeats.append(time.perf_counter() - t2)
+            print(f"repeat {repeats[-1]:.1f} s (tail: {solver.last_tail})", flush=True)
     t_solve = time.perf_counter() - t2
     dev = jax.devices()[0]
     stats = dev.memory_stats() or {}
@@ -509,6 +513,7 @@ def main(argv=None) -> int:
         "compile_s": t_compile, "lower_s": t_lower, "driver": driver,
         "xla_options": xla_options, "compile_times": ct,
         "wall_first_call_s": t_first, "wall_solve_s": t_solve,
+        "wall_repeats_s": repeats,  # every warm solve (--repeat N), in order
         "wall_with_compile_s": t_compile + t_first,  # a cold run: the first call
         "guess_s": t_guess,  # made beside the compilation (after the lowering unless
         # --no-wait-lowered)

@@ -245,6 +245,52 @@ def test_kkt_solve_matches_dense(prob, batch):
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
 
 
+def _chain_nlp(K: int, seed: int = 0):
+    """A small random StageNLP with K stages (nx 4, nlink 2, theta 1, ng 3, 3 stage and 2
+    boundary rows), nonlinear in every argument."""
+    from hzdjax.collocation.nlp import StageNLP
+
+    rng = np.random.default_rng(seed)
+    nx, nl, nt, ng, ncs = 4, 2, 1, 3, 3
+    Wc = jnp.asarray(rng.normal(size=(ncs, nx + nl + nt)))
+    Wb = jnp.asarray(rng.normal(size=(2, nx + ng)))
+
+    def stage_fn(x, l, th, p, d):
+        w = jnp.concatenate([x, l, th])
+        return jnp.sum(jnp.sin(w) * w) + p[0] * d[0], jnp.tanh(Wc @ w) + 0.1 * w[:ncs] ** 2
+
+    def bnd_fn(x0, g, p):
+        w = jnp.concatenate([x0, g])
+        return jnp.sum(w**2) * p[0], jnp.cos(Wb @ w)
+
+    inf = np.full((K, ncs), np.inf)
+    return StageNLP(K, nx, ng, nl, nt, (1, 2), stage_fn, bnd_fn, np.ones((K, 1)),
+                    -inf, inf, np.zeros(2), np.zeros(2), -np.ones((K, nx)), np.ones((K, nx)),
+                    -np.ones(ng), np.ones(ng))  # fmt: skip
+
+
+@pytest.mark.parametrize("K", [1, 3])
+def test_kkt_stage_counts_match_dense(K):
+    """The stage-by-stage factorisation at other stage counts than the gait's (one stage:
+    first and last at once) solves the dense KKT system and counts its negative
+    eigenvalues, with the Hessian indefinite and shifted."""
+    nlp = _chain_nlp(K, seed=K)
+    rng = np.random.default_rng(K)
+    z = jnp.asarray(rng.normal(size=nlp.n) * 0.5)
+    y = jnp.asarray(rng.normal(size=nlp.m) * 3.0)
+    blk = nlp.blocks_jit(z, y, 1.0, jnp.asarray([0.7]), hessian=True)
+    dd = jnp.asarray(rng.uniform(1e-3, 1.0, nlp.m))
+    r = rng.normal(size=nlp.n + nlp.m)
+    for shift in (0.0, 50.0):
+        zd = jnp.asarray(rng.uniform(0.0, 1e-2, nlp.n) + shift)
+        Kd = kkt.dense(nlp, blk, zd, dd)
+        fac = kkt.factor(nlp, blk, zd, dd, inertia=True)
+        u = np.asarray(kkt.solve(nlp, blk, fac, jnp.asarray(r)))
+        want = np.linalg.solve(Kd, r)
+        np.testing.assert_allclose(u, want, rtol=0, atol=1e-9 * np.abs(want).max())
+        assert int(fac.neg) == int(np.sum(np.linalg.eigvalsh(Kd) < 0))
+
+
 def test_kkt_hessian_factor_and_pinned_reads(prob, batch):
     """StageBlocks.hs (the polish step's Hessian-free system without a zeroed copy of H):
     the factorisation, solve, product and inertia with hs = c equal those of the blocks

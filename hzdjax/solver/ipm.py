@@ -595,6 +595,23 @@ def _take(st, i):
     return jax.tree_util.tree_map(lambda a: a[i], st)
 
 
+@jax.jit
+def _put_back(full, st, i):
+    """``full`` with slots ``i`` set to the states ``st`` (index ``len(full)``: dropped,
+    the tail's padding; fixed shapes: one program)."""
+    return jax.tree_util.tree_map(lambda a, b: a.at[i].set(b, mode="drop"), full, st)
+
+
+def _tail_index(run: np.ndarray, T: int, B: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(gather, scatter) indices of the tail batch for the running slots ``run`` of a
+    batch of B: padded to T with copies of the first (gathered) or with B (dropped when
+    put back). int32: the programs compiled ahead (``_tail_programs``) take int32."""
+    pad = T - run.size
+    take = np.concatenate([run, np.repeat(run[:1], pad)]).astype(np.int32)
+    back = np.concatenate([run, np.full(pad, B)]).astype(np.int32)
+    return jnp.asarray(take), jnp.asarray(back)
+
+
 def _bucket(i: np.ndarray) -> jnp.ndarray:
     """Indices ``i`` padded with copies of the first to a power of two in length (so that
     :func:`_take` compiles for a few lengths, not for every count of stopped points)."""
@@ -819,12 +836,11 @@ class IpmSolver:
         self.last_tail = None
         small = tail() if T else None
         st = start(Z0, P)
-        full, idx, k = None, None, Z0.shape[0]  # full: the batch's state while a tail runs
+        full, back, k = None, None, Z0.shape[0]  # full: the batch's state while a tail runs
+        take = put_back = None
 
         def whole(st):  # the batch state, the tail's points (if any) put back
-            if full is None:
-                return st
-            return jax.tree_util.tree_map(lambda a, b: a.at[idx[:k]].set(b[:k]), full, st)
+            return st if full is None else put_back(full, st, back)
 
         for it in range(1, _max_steps(o) + 1):
             st = stp(st, pre(st, P), P)
@@ -836,10 +852,10 @@ class IpmSolver:
             if (full is None and small is not None and run.size <= T and small.done()
                     and small.exception() is None):  # fmt: skip
                 # the tail: the running points, padded with copies of the first, go on alone
-                _, pre, stp = small.result()[0]
+                (_, pre, stp), _, (take, put_back) = small.result()
                 full, k, self.last_tail = st, run.size, (it, run.size)
-                idx = jnp.asarray(np.concatenate([run, np.repeat(run[:1], T - run.size)]))
-                st, P = jax.tree_util.tree_map(lambda a, i=idx: a[i], st), P[idx]
+                idx, back = _tail_index(run, T, Z0.shape[0])
+                st, P = take((st, P), idx)
         self.last_tail_programs = _future_state(small)
         return whole(st)
 
@@ -889,12 +905,18 @@ class IpmSolver:
     def _tail_starter(self, o: IpmOptions, Z0, P):
         """(T, a callable that starts the tail batch's programs and returns their future,
         or None when there is no tail) for a chunk of these shapes."""
-        T = self.tail_size(Z0.shape[0])
-        return T, ((lambda: self._tail_programs(o, Z0[:T], P[:T])) if T else None)
+        B, T = Z0.shape[0], self.tail_size(Z0.shape[0])
+        return T, ((lambda: self._tail_programs(o, Z0[:T], P[:T], B)) if T else None)
 
-    def _tail_programs(self, o: IpmOptions, Z0, P):
-        """A future of the split programs for the tail batch (``_split_programs``),
-        compiled in a background thread of their own."""
+    def _tail_programs(self, o: IpmOptions, Z0, P, B: int):
+        """A future of the tail batch's programs, compiled in a background thread of their
+        own: ``((start, pre, step), times, (take, put_back))``, the split programs
+        (``_split_programs``) and the two that move states between a batch of B and the
+        tail (:func:`_take` of the states and targets, :func:`_put_back`), compiled ahead
+        and run once there (one iteration from Z0, the results dropped; seconds as
+        ``warmup_s`` in the times): jax's eager gathers, one small program compiled per
+        state field and per count of running points, took ~2 s in the solve that first
+        compacted its tail (Digit 11 x 11, H100)."""
         key = (o, "tail", Z0.shape, P.shape)
         if key not in self._fns:
             import threading
@@ -905,7 +927,20 @@ class IpmSolver:
 
             def work():  # daemon: exit waits only for XLA compiles already under way
                 try:
-                    fut.set_result(self._split_programs(o, Z0, P, compiler_options=opts))
+                    progs, times = self._split_programs(o, Z0, P, compiler_options=opts)
+                    t0 = time.perf_counter()
+                    start, pre, stp = progs
+                    st = start(Z0, P)
+                    st = stp(st, pre(st, P), P)
+                    idx = jnp.zeros(Z0.shape[0], jnp.int32)
+                    big = jax.tree_util.tree_map(
+                        lambda a: jax.ShapeDtypeStruct((B, *a.shape[1:]), a.dtype), (st, P)
+                    )
+                    take = _take.lower(big, idx).compile()
+                    put_back = _put_back.lower(big[0], st, idx).compile()
+                    jax.block_until_ready(st)
+                    times = {**times, "warmup_s": time.perf_counter() - t0}
+                    fut.set_result((progs, times, (take, put_back)))
                 except BaseException as e:  # noqa: BLE001 (given to whoever waits)
                     fut.set_exception(e)
 
@@ -1097,10 +1132,9 @@ class IpmSolver:
             if (not compacted and nxt >= N and small is not None and run.size <= T
                     and small.done() and small.exception() is None):  # fmt: skip
                 # the tail (see _solve_split): the running points go on in a batch of T
-                _, pre, stp = small.result()[0]
+                (_, pre, stp), _, (take, _) = small.result()
                 compacted, self.last_tail = True, (it, run.size)
-                sel = jnp.asarray(np.concatenate([run, np.repeat(run[:1], T - run.size)]))
-                st, Pd = _take(st, sel), Pd[sel]
+                st, Pd = take((st, Pd), _tail_index(run, T, B)[0])
                 slot = np.concatenate([slot[run], np.full(T - run.size, N)])
                 since = np.concatenate([since[run], np.full(T - run.size, since[run[0]])])
         self.last_tail_programs = _future_state(small)
