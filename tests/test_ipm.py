@@ -156,7 +156,8 @@ def test_solver_compiler_options_checked(prob, batch):
         IpmSolver(prob.nlp, batch[1][0], compiler_options=[("xla_gpu_autotune_level", 0)])
 
 
-@pytest.mark.slow  # ~95 s of compilation
+# in the default run (~70 s of compilation): the compaction's movers are compiled in the
+# tail's thread (IpmSolver._tail_programs), which nothing else on a CPU exercises
 def test_tail_compaction_same_iterates(prob, batch, ipm_solutions, monkeypatch):
     """The split driver with a tail batch of two (IpmSolver(tail=2)): once the NaN point
     has stopped, the other two go on in a batch of two (gathered, solved, scattered back);
