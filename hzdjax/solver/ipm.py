@@ -917,7 +917,7 @@ class IpmSolver:
         ``warmup_s`` in the times): jax's eager gathers, one small program compiled per
         state field and per count of running points, took ~2 s in the solve that first
         compacted its tail (Digit 11 x 11, H100)."""
-        key = (o, "tail", Z0.shape, P.shape)
+        key = (o, "tail", Z0.shape, P.shape, B)  # B: the movers' shapes
         if key not in self._fns:
             import threading
             from concurrent.futures import Future
