@@ -913,10 +913,9 @@ class IpmSolver:
         own: ``((start, pre, step), times, (take, put_back))``, the split programs
         (``_split_programs``) and the two that move states between a batch of B and the
         tail (:func:`_take` of the states and targets, :func:`_put_back`), compiled ahead
-        and run once there (one iteration from Z0, the results dropped; seconds as
-        ``warmup_s`` in the times): jax's eager gathers, one small program compiled per
-        state field and per count of running points, took ~2 s in the solve that first
-        compacted its tail (Digit 11 x 11, H100)."""
+        there (their seconds as ``movers_s`` in the times): jax's eager gathers, one small
+        program compiled per state field and per count of running points, took ~2 s in
+        the solve that first compacted its tail (Digit 11 x 11, H100)."""
         key = (o, "tail", Z0.shape, P.shape, B)  # B: the movers' shapes
         if key not in self._fns:
             import threading
@@ -929,17 +928,14 @@ class IpmSolver:
                 try:
                     progs, times = self._split_programs(o, Z0, P, compiler_options=opts)
                     t0 = time.perf_counter()
-                    start, pre, stp = progs
-                    st = start(Z0, P)
-                    st = stp(st, pre(st, P), P)
+                    st = progs[2].out_info  # the tail's states, as its step returns them
                     idx = jnp.zeros(Z0.shape[0], jnp.int32)
                     big = jax.tree_util.tree_map(
                         lambda a: jax.ShapeDtypeStruct((B, *a.shape[1:]), a.dtype), (st, P)
                     )
                     take = _take.lower(big, idx).compile()
                     put_back = _put_back.lower(big[0], st, idx).compile()
-                    jax.block_until_ready(st)
-                    times = {**times, "warmup_s": time.perf_counter() - t0}
+                    times = {**times, "movers_s": time.perf_counter() - t0}
                     fut.set_result((progs, times, (take, put_back)))
                 except BaseException as e:  # noqa: BLE001 (given to whoever waits)
                     fut.set_exception(e)
