@@ -4,9 +4,7 @@
 # (untracked: `git show REV:PATH > ab/NAME`); then "new", this tree as it is, with the
 # 16-process IPOPT pool if POOL=1. JSON and logs to $OUT; BUDGET (s) bounds the call.
 source benchmarks/gpu/env.sh || exit 1
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .ipopt/*.whl || exit 1
-mkdir -p /tmp/ipopt && tar xJf .ipopt/lib.tar.xz -C /tmp/ipopt || exit 1
-export LD_LIBRARY_PATH=/tmp/ipopt/lib:$LD_LIBRARY_PATH
+use_ipopt || exit 1
 bench() {  # NAME DIR ARGS...: bench_solve from DIR (its hzdjax first on the path)
   local name=$1 dir=$2; shift 2
   (cd "$dir" && PYTHONPATH=/tmp/site:$dir timeout "$(left)" python3 benchmarks/bench_solve.py \

@@ -13,6 +13,11 @@ export PYTHONPATH=/tmp/site:$PWD
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 python3 -c "import jax, jaxlib, mujoco, numpy, sys; print('jax', jax.__version__, jaxlib.__version__, jax.devices(), 'mujoco', mujoco.__version__, 'numpy', numpy.__version__, 'python', sys.version.split()[0])"
 hz() { python3 -m hzdjax.cli "$@"; }
+use_ipopt() {  # cyipopt and the IPOPT libraries from .ipopt/ (gpu/ipopt_pack.sh) for the pool
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .ipopt/*.whl || return 1
+  mkdir -p /tmp/ipopt && tar xJf .ipopt/lib.tar.xz -C /tmp/ipopt || return 1
+  export LD_LIBRARY_PATH=/tmp/ipopt/lib:$LD_LIBRARY_PATH
+}
 left() { echo $(( ${BUDGET:-585} - SECONDS )); }  # seconds left of this call's budget
 library() {  # the 11 x 11 library in runs/df: solved here (cold cache) if not carried
   [ -f runs/df/library.h5 ] && return 0

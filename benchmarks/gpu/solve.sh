@@ -5,9 +5,7 @@
 # xz-compressed so that both fit the 64 MiB a call carries).
 source benchmarks/gpu/env.sh || exit 1
 [ -f .ipopt/lib.tar.xz ] || { echo "solve.sh: no .ipopt/ (build it: bash benchmarks/gpu/ipopt_pack.sh)"; exit 1; }
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .ipopt/*.whl || exit 1
-mkdir -p /tmp/ipopt && tar xJf .ipopt/lib.tar.xz -C /tmp/ipopt || exit 1
-export LD_LIBRARY_PATH=/tmp/ipopt/lib:$LD_LIBRARY_PATH
+use_ipopt || exit 1
 python3 -c "import cyipopt; print('cyipopt', cyipopt.__version__)" || exit 1
 # ONE=1: beside it (spare cores, no memory preallocated), the one-program driver's compile
 # time, for the split driver's (bench_solve's default) to be compared with on the same
