@@ -119,6 +119,33 @@ def test_structured_blocks_equal_generic(prob, targets, rng):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-11, err_msg=name)
 
 
+def test_compact_stage_hessian_equals_generic(prob, targets, rng):
+    """The solver's stage Hessian in parts (StageHessian: the nodes' blocks and the step
+    time's row, the interval's Hessian pushed along those directions only) equals plain
+    JAX differentiation, dense and through the operations the KKT code uses; on the cost
+    of transport and the trapezoidal scheme (the structured-blocks test above covers the
+    torque cost and Hermite-Simpson; the solver tests run that case through the KKT code)."""
+    from hzdjax.collocation.nlp import StageHessian
+
+    small = GaitProblem(prob.robot, GaitConfig(n_intervals=2, cost="cot", scheme="trapezoidal"))
+    nlp = small.nlp
+    generic = dataclasses.replace(nlp, blocks_fn=None)
+    z = jnp.asarray(rng.uniform(-0.5, 0.5, nlp.n))
+    y = jnp.asarray(rng.normal(size=nlp.m))
+    a = jax.jit(lambda z, y: nlp.stage_blocks(z, y, 0.7, targets, compact=True))(z, y)
+    b = generic.blocks_jit(z, y, 0.7, targets, hessian=True)
+    assert isinstance(a.H, StageHessian) and a.H.shape == b.H.shape
+    scale = float(jnp.abs(b.H).max())
+    np.testing.assert_allclose(a.H.dense(), b.H, atol=1e-12 * scale)
+    np.testing.assert_allclose(a.H.stage(1), b.H[1], atol=1e-12 * scale)
+    np.testing.assert_allclose(a.H.sum_stages(), b.H.sum(0), atol=1e-12 * scale)
+    V = jnp.asarray(rng.normal(size=b.H.shape[:2]))
+    np.testing.assert_allclose(a.H.matvec(V), jnp.einsum("kvw,kw->kv", b.H, V),
+                               atol=1e-11 * scale)  # fmt: skip
+    for name in ("Jc", "gf", "Jb", "gF", "Hb"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-11, err_msg=name)
+
+
 def test_hessian_matches_finite_differences(prob, targets, solver, rng):
     """Flat sparse Lagrangian Hessian (IPOPT's input) against central differences of the
     Lagrangian gradient along random directions."""

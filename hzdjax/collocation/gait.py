@@ -445,12 +445,41 @@ class GaitProblem:
         X, g, _, yb, n_rest, _ = self._block_layout(nlp, z, y)
         return self._bnd_derivs(X[0], g, yb, p, True, n_rest)
 
-    def _blocks(self, nlp, z, y, sigma, p, hessian, pre=None):
+    def _cost_range(self) -> tuple[int, int]:
+        """(start, size) in a node's variables of those the running cost is nonlinear in
+        (torque: u; cost of transport: v, a, u, the accelerations entering in neither)."""
+        lay = self.lay
+        if self.config.cost == "torque":
+            return 3 * lay.n, lay.nu
+        return lay.n, 2 * lay.n + lay.nu
+
+    def _interval_hessian(self, rows, w, wts):
+        """The Hessian of wts . rows(w) over a stage's argument w = [x, link, theta], by
+        its structure: the defects and virtual constraints are linear but for products of
+        the step time T with velocities and accelerations (h = T / N, T^2 a), the cost is h
+        times the nodes' running costs; so the Hessian is T's row and column and one block
+        per node over its cost variables (:meth:`_cost_range`). Those 1 + nodes x size
+        directions (37 of 361 on Digit, torque cost) are pushed through the weighted
+        gradient instead of all of them. Returns (T's row (nw,), [node blocks])."""
+        nw, ps = self.lay.size, self.per_stage
+        t = (ps + 1) * nw  # theta = [T, alpha]
+        c0, nc = self._cost_range()
+        dirs = np.concatenate([[t], *[j * nw + c0 + np.arange(nc) for j in range(ps + 1)]])
+        grad = jax.grad(lambda w: jnp.dot(wts, rows(w)))
+        basis = jnp.eye(w.shape[0], dtype=w.dtype)[dirs]
+        Hd = jax.vmap(lambda v: jax.jvp(grad, (w,), (v,))[1])(basis)  # rows dirs of H
+        blocks = [Hd[1 + j * nc : 1 + (j + 1) * nc, j * nw + c0 : j * nw + c0 + nc]
+                  for j in range(ps + 1)]  # fmt: skip
+        return Hd[0], blocks
+
+    def _blocks(self, nlp, z, y, sigma, p, hessian, pre=None, compact=False):
         """All derivative blocks at once: the node derivatives (:meth:`_node_blocks`) and
         the boundary's nonlinear ones (:meth:`_bnd_pre`), or ``pre``, the two computed
         apart; the cheap interval parts (defects, virtual constraints, cost) in one vmap
-        over stages; the boundary assembled once."""
-        from hzdjax.collocation.nlp import StageBlocks
+        over stages; the boundary assembled once. The stage Hessian is a
+        :class:`~hzdjax.collocation.nlp.StageHessian` (the nodes' blocks, T's row): with
+        ``compact`` as such, else dense."""
+        from hzdjax.collocation.nlp import StageBlocks, StageHessian
 
         nw, ps, ne, ni = self.lay.size, self.per_stage, self.n_node_eq, self.n_node_ineq
         X, g, Ys, yb, n_rest, o_in = self._block_layout(nlp, z, y)
@@ -468,26 +497,23 @@ class GaitProblem:
 
         def interval(w, yd, d):
             fn = lambda w: self._interval(w, p, d)
-            if not hessian:
-                Jd = jax.jacfwd(lambda w: fn(w)[1])(w)
-                gf = jax.grad(lambda w: fn(w)[0])(w)
-                return Jd, gf, jnp.zeros((nwt, nwt), w.dtype)
 
-            # cost and rows together: [f, c] weighted by [sigma, y]
-            def rows(w):
+            def rows(w):  # cost and rows together
                 f, c = fn(w)
                 return jnp.concatenate([f[None], c])
 
-            wts = jnp.concatenate([jnp.atleast_1d(jnp.asarray(sigma, w.dtype)), yd])
-            J, Hd = _jacfwd_chunked(
-                _with_weighted_gradient(rows, wts), w, 4 * self.config.hessian_chunk
-            )
+            J = jax.jacfwd(rows)(w)
             # the cost's gradient (row 0) apart: a slice fused into its consumers kept the
             # whole transposed Jacobian alive through the solver's iteration (3.7 MB a
             # Digit gait at its peak, H200)
-            return J[1:], jax.lax.optimization_barrier(J[0]), Hd
+            gf = jax.lax.optimization_barrier(J[0])
+            if not hessian:
+                return J[1:], gf, None, None
+            wts = jnp.concatenate([jnp.atleast_1d(jnp.asarray(sigma, w.dtype)), yd])
+            line, blocks = self._interval_hessian(rows, w, wts)
+            return J[1:], gf, line, blocks
 
-        J_int, gf, H = jax.vmap(interval)(Wst, y_int, d_all)
+        J_int, gf, line, Hcost = jax.vmap(interval)(Wst, y_int, d_all)
         Jc = jnp.zeros((K, nlp.ncs, nwt), z.dtype)
         Jc = Jc.at[:, ps * ne : ps * ne + n_int].set(J_int)
         for j in range(ps):
@@ -495,9 +521,14 @@ class GaitProblem:
             c = slice(j * nw, (j + 1) * nw)
             Jc = Jc.at[:, j * ne : (j + 1) * ne, c].set(J_eq[nodes])
             Jc = Jc.at[:, o_in + j * ni : o_in + (j + 1) * ni, c].set(J_in[nodes])
-            if hessian:
-                H = H.at[:, c, c].add(Hn[nodes])
-        if not hessian:
+        if hessian:  # each node's block with its running cost's; the link's cost apart
+            c0, nc = self._cost_range()
+            blocks = [Hn[np.arange(K) * ps + j].at[:, c0 : c0 + nc, c0 : c0 + nc].add(Hcost[j])
+                      for j in range(ps)] + [Hcost[ps]]  # fmt: skip
+            start = [j * nw for j in range(ps)] + [ps * nw + c0]
+            H = StageHessian(blocks, start, line, (ps + 1) * nw, nwt)
+            H = H if compact else H.dense()
+        else:
             H = jnp.zeros((0, 0), z.dtype)
         Hn_N = Hn[-1] if hessian else None
         Jb, Hb = self._bnd_blocks(X[0], g, yb, hessian, J_eq[-1], J_in[-1], Hn_N, n_rest, bnd)

@@ -140,18 +140,21 @@ class StageNLP:
         return sigma * self.objective(z, p) + jnp.dot(y, self.constraints(z, p))
 
     # ---- stage blocks -----------------------------------------------------------------
-    def stage_blocks(self, z, y, sigma, p, hessian: bool = True, pre=None) -> StageBlocks:
+    def stage_blocks(self, z, y, sigma, p, hessian: bool = True, pre=None,
+                     compact: bool = False) -> StageBlocks:  # fmt: skip
         """Dense per-stage derivative blocks at (z, multipliers y, objective weight sigma).
 
         Stage k, over its arguments w_k = [x_k, l_k, theta] (nw = nx + nlink + ntheta):
         the constraint Jacobian Jc (K, ncs, nw), cost gradient gf (K, nw), and the Hessian
         of sigma f + y_k . c, H (K, nw, nw). Boundary, over [x_0, g]: Jb, gF, Hb.
         ``pre``: ``blocks_pre`` at the same arguments (Hessian case), computed apart.
+        ``compact``: H may come as its parts (a :class:`StageHessian`, where ``blocks_fn``
+        gives one; the solver's case), else it is the dense array.
         """
         if self.blocks_fn is not None:
-            if pre is not None:
-                return self.blocks_fn(self, z, y, sigma, p, hessian, pre=pre)
-            return self.blocks_fn(self, z, y, sigma, p, hessian)
+            kw = {"pre": pre} if pre is not None else {}
+            blk = self.blocks_fn(self, z, y, sigma, p, hessian, compact=compact, **kw)
+            return blk if compact else blk._replace(H=dense_hessian(blk.H))
         if pre is not None:
             raise ValueError("stage_blocks: pre given, but the NLP has no blocks_fn")
         X, g = self.split(z)
@@ -218,10 +221,83 @@ class StageNLP:
         return _build_sparsity(self, Jc_m, H_m, Jb_m, Hb_m)
 
 
+@jax.tree_util.register_pytree_node_class
+class StageHessian:
+    """The stages' Hessians H (K, nw, nw) kept as their nonzero parts, for NLPs whose
+    stage Hessian is mostly zeros (the gait's: two node blocks and the step time's row in a
+    361 x 361 matrix): dense blocks on the diagonal, ``blocks[b]`` (K, size, size) on rows
+    and columns ``start[b] .. start[b] + size`` of each stage's argument (they may overlap:
+    the parts add), and one whole row and column, ``line`` (K, nw) at index ``t`` (its
+    diagonal entry counted once; the blocks must not cover t). A pytree: scaling,
+    ``jnp.where`` and vmap act on the parts. ``dense()`` is the (K, nw, nw) array; the
+    solver reads one stage at a time (:meth:`stage`) and multiplies by parts
+    (:meth:`matvec`), so the whole matrix is never formed (10.4 MB a Digit gait)."""
+
+    def __init__(self, blocks, start, line, t: int, nw: int):
+        self.blocks, self.line = tuple(blocks), line
+        self.start, self.t, self.nw = tuple(int(s) for s in start), int(t), int(nw)
+        if len(self.start) != len(self.blocks):
+            raise ValueError("StageHessian: one start per block")
+
+    def tree_flatten(self):
+        return (self.blocks, self.line), (self.start, self.t, self.nw)
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        return cls(children[0], aux[0], children[1], *aux[1:])
+
+    @property
+    def shape(self):
+        return (*self.line.shape[:-1], self.nw, self.nw)
+
+    @property
+    def dtype(self):
+        return self.line.dtype
+
+    def _assemble(self, blocks, line):
+        """Dense from one stage's parts, or (leading axes) several stages' at once."""
+        lead = line.shape[:-1]
+        H = jnp.zeros((*lead, self.nw, self.nw), line.dtype)
+        for B, s in zip(blocks, self.start, strict=True):
+            n = B.shape[-1]
+            H = H.at[..., s : s + n, s : s + n].add(B)
+        t = self.t
+        H = H.at[..., t, :].add(line).at[..., :, t].add(line)
+        return H.at[..., t, t].add(-line[..., t])
+
+    def dense(self) -> jnp.ndarray:
+        """(K, nw, nw)."""
+        return self._assemble(self.blocks, self.line)
+
+    def stage(self, k, read=None) -> jnp.ndarray:
+        """Stage k's (nw, nw); ``read(a, k)`` reads stage k of a part (default a[k])."""
+        read = read or (lambda a, k: a[k])
+        return self._assemble([read(B, k) for B in self.blocks], read(self.line, k))
+
+    def sum_stages(self) -> jnp.ndarray:
+        """(nw, nw): the sum over the stages."""
+        return self._assemble([B.sum(0) for B in self.blocks], self.line.sum(0))
+
+    def matvec(self, V: jnp.ndarray) -> jnp.ndarray:
+        """(K, nw): every stage's H_k times V[k] (V (K, nw))."""
+        out = jnp.zeros_like(V)
+        for B, s in zip(self.blocks, self.start, strict=True):
+            n = B.shape[-1]
+            out = out.at[:, s : s + n].add(jnp.einsum("kij,kj->ki", B, V[:, s : s + n]))
+        t, L = self.t, self.line
+        out = out + L * V[:, t : t + 1]
+        return out.at[:, t].add(jnp.sum(L * V, 1) - L[:, t] * V[:, t])
+
+
+def dense_hessian(H) -> jnp.ndarray:
+    """A StageBlocks.H as the (K, nw, nw) array (itself if it is one)."""
+    return H.dense() if isinstance(H, StageHessian) else H
+
+
 class StageBlocks(NamedTuple):
     Jc: jnp.ndarray  # (K, ncs, nw)
     gf: jnp.ndarray  # (K, nw)
-    H: jnp.ndarray  # (K, nw, nw)
+    H: jnp.ndarray  # (K, nw, nw), or its parts (StageHessian: stage_blocks(compact=True))
     Jb: jnp.ndarray  # (ncb, nx + ng)
     gF: jnp.ndarray  # (nx + ng,)
     Hb: jnp.ndarray  # (nx + ng, nx + ng)

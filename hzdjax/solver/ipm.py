@@ -357,7 +357,7 @@ def raw_blocks(nlp, p, st: IpmState, pre=None) -> StageBlocks:
     """The derivative blocks of an iteration, unscaled; ``pre``: :func:`pre_blocks` at
     ``st``, computed apart."""
     y, w = _weights(st)
-    return nlp.stage_blocks(st.z, y, w, p, hessian=True, pre=pre)
+    return nlp.stage_blocks(st.z, y, w, p, hessian=True, pre=pre, compact=True)
 
 
 def pre_blocks(nlp, p, st: IpmState, part: int = 0):
@@ -376,7 +376,7 @@ def _prepare(nlp, P0: Problem, st: IpmState, raw: StageBlocks, o: IpmOptions):
     st = jax.tree_util.tree_map(lambda a, b: jnp.where(first, a, b),
                                 _start_scaling(nlp, P0, st, raw, o), st)  # fmt: skip
     w = jnp.where(first, st.sf, 1.0)
-    raw = raw._replace(H=raw.H * w, Hb=raw.Hb * w)
+    raw = raw._replace(H=jax.tree_util.tree_map(lambda a: a * w, raw.H), Hb=raw.Hb * w)
     return st, _scale_rows(P0, st.sr), _scaled_blocks(raw, st.sf, st.sr, nlp.K, nlp.ncs)
 
 

@@ -33,7 +33,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jax.experimental.layout import Layout, with_layout_constraint
 
-from hzdjax.collocation.nlp import StageBlocks, StageNLP
+from hzdjax.collocation.nlp import StageBlocks, StageHessian, StageNLP
 
 
 class Factor(NamedTuple):
@@ -79,7 +79,9 @@ def jacT_vec(nlp: StageNLP, blk: StageBlocks, y: jnp.ndarray) -> jnp.ndarray:
 
 def hess_vec(nlp: StageNLP, blk: StageBlocks, dz: jnp.ndarray) -> jnp.ndarray:
     Wd, wbd = stage_args(nlp, dz)
-    return _hs(blk, scatter(nlp, jnp.einsum("kvw,kw->kv", blk.H, Wd), blk.Hb @ wbd))
+    H = blk.H
+    HW = H.matvec(Wd) if isinstance(H, StageHessian) else jnp.einsum("kvw,kw->kv", H, Wd)
+    return _hs(blk, scatter(nlp, HW, blk.Hb @ wbd))
 
 
 def _hs(blk: StageBlocks, x):
@@ -95,14 +97,19 @@ def gradient(nlp: StageNLP, blk: StageBlocks) -> jnp.ndarray:
 def _final_block(nlp: StageNLP, blk: StageBlocks, dgd, dbd) -> jnp.ndarray:
     """The final block G = [g, y_b] before any elimination."""
     K, nx, nl, nt, ng = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng
-    H, Hb, Jb = blk.H, _pinned(blk.Hb), blk.Jb
+    Hb, Jb = _pinned(blk.Hb), blk.Jb
     il, it = slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
     link, th = jnp.asarray(nlp.link_g, int), jnp.arange(nt)
-    G = jnp.zeros((ng + nlp.ncb, ng + nlp.ncb), H.dtype)
-    G = G.at[th[:, None], th[None, :]].add(H[:, it, it].sum(0))
-    G = G.at[link[:, None], link[None, :]].add(H[K - 1, il, il])
-    G = G.at[link[:, None], th[None, :]].add(H[K - 1, il, it])
-    G = G.at[th[:, None], link[None, :]].add(H[K - 1, it, il])
+    H = blk.H
+    if isinstance(H, StageHessian):
+        Hsum, Hl = H.sum_stages(), _stage_hessian(H, K - 1)
+    else:
+        Hsum, Hl = H.sum(0), H[K - 1]
+    G = jnp.zeros((ng + nlp.ncb, ng + nlp.ncb), Hb.dtype)
+    G = G.at[th[:, None], th[None, :]].add(Hsum[it, it])
+    G = G.at[link[:, None], link[None, :]].add(Hl[il, il])
+    G = G.at[link[:, None], th[None, :]].add(Hl[il, it])
+    G = G.at[th[:, None], link[None, :]].add(Hl[it, il])
     G = _hs(blk, G.at[:ng, :ng].add(Hb[nx:, nx:]))  # the Hessian's part, all in G[:ng, :ng]
     G = G.at[ng:, :ng].set(Jb[:, nx:])
     G = G.at[:ng, ng:].set(Jb[:, nx:].T)
@@ -158,11 +165,20 @@ def _update_along(axis: int):
     return _along(_update_op, axis)
 
 
+def _stage_hessian(H, k):
+    """Stage k's Hessian block (nw, nw) of a StageBlocks.H, dense or in parts (a
+    :class:`StageHessian`, assembled from its parts' stage k), read in place
+    (:func:`_index_along`)."""
+    if isinstance(H, StageHessian):
+        return H.stage(k, lambda a, k: _pinned(_index_along(0)(a, k)))
+    return _index_along(0)(H, k)
+
+
 def _stage(blk: StageBlocks, k):
     """Stage k's derivative blocks (H_k, Jc_k), indexed in place (:func:`_index_along`): as
     scanned inputs, a vmapped batch's H and Jc (batch-major) would first be copied whole
     into stage-major order. Both are read in their own (row-major) layout (:func:`_pinned`)."""
-    return _hs(blk, _pinned(_index_along(0)(blk.H, k))), _pinned(_index_along(0)(blk.Jc, k))
+    return _hs(blk, _pinned(_stage_hessian(blk.H, k))), _pinned(_index_along(0)(blk.Jc, k))
 
 
 def _pinned(x):
@@ -201,7 +217,7 @@ def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
 def _prev_link(nlp: StageNLP, blk: StageBlocks, k):
     """The previous stage's link-link and link-theta blocks of H (zero for k = 0)."""
     nx, nl, nt = nlp.nx, nlp.nlink, nlp.ntheta
-    Hp = _hs(blk, _pinned(_index_along(0)(blk.H, jnp.maximum(k - 1, 0))))
+    Hp = _hs(blk, _pinned(_stage_hessian(blk.H, jnp.maximum(k - 1, 0))))
     Hp = jnp.where(k > 0, Hp[nx : nx + nl], 0.0)
     return Hp[:, nx : nx + nl], Hp[:, nx + nl : nx + nl + nt]
 
