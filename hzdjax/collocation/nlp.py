@@ -274,6 +274,34 @@ class StageHessian:
         read = read or (lambda a, k: a[k])
         return self._assemble([read(B, k) for B in self.blocks], read(self.line, k))
 
+    def stage_parts(self, k, read=None):
+        """Stage k's parts (blocks, line), for :meth:`sub`; ``read`` as in :meth:`stage`."""
+        read = read or (lambda a, k: a[k])
+        return [read(B, k) for B in self.blocks], read(self.line, k)
+
+    def sub(self, parts, rows: slice, cols: slice) -> jnp.ndarray:
+        """H[rows, cols] of one stage from its parts (:meth:`stage_parts`), built from the
+        parts that meet it only (the KKT code reads a stage's blocks this way: a coupling
+        block of the gait's is a piece of T's row, not a 361 x 361 assembly)."""
+        blocks, line = parts
+        r0, r1, _ = rows.indices(self.nw)
+        c0, c1, _ = cols.indices(self.nw)
+        out = jnp.zeros((r1 - r0, c1 - c0), line.dtype)
+        for B, s in zip(blocks, self.start, strict=True):
+            n = B.shape[-1]
+            a0, a1, b0, b1 = max(r0, s), min(r1, s + n), max(c0, s), min(c1, s + n)
+            if a0 < a1 and b0 < b1:
+                out = out.at[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0].add(
+                    B[a0 - s : a1 - s, b0 - s : b1 - s])  # fmt: skip
+        t = self.t
+        if c0 <= t < c1:
+            out = out.at[:, t - c0].add(line[r0:r1])
+        if r0 <= t < r1:
+            out = out.at[t - r0, :].add(line[c0:c1])
+            if c0 <= t < c1:
+                out = out.at[t - r0, t - c0].add(-line[t])
+        return out
+
     def sum_stages(self) -> jnp.ndarray:
         """(nw, nw): the sum over the stages."""
         return self._assemble([B.sum(0) for B in self.blocks], self.line.sum(0))

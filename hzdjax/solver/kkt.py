@@ -174,11 +174,31 @@ def _stage_hessian(H, k):
     return _index_along(0)(H, k)
 
 
+class _StageH:
+    """Stage k's Hessian block, read by sub-blocks (``Hk[rows, cols]``, slices) with the
+    blocks' factor ``hs``: from the dense stack, stage k read in place and sliced; from a
+    :class:`StageHessian`, only the parts that meet the sub-block (no assembly of the
+    whole stage block)."""
+
+    def __init__(self, blk: StageBlocks, k):
+        self.blk, H = blk, blk.H
+        read = lambda a, k: _pinned(_index_along(0)(a, k))  # noqa: E731
+        self.parts = H.stage_parts(k, read) if isinstance(H, StageHessian) else read(H, k)
+
+    def __getitem__(self, idx):
+        rows, cols = idx
+        H = self.blk.H
+        if isinstance(H, StageHessian):
+            return _hs(self.blk, H.sub(self.parts, rows, cols))
+        return _hs(self.blk, self.parts[rows, cols])
+
+
 def _stage(blk: StageBlocks, k):
     """Stage k's derivative blocks (H_k, Jc_k), indexed in place (:func:`_index_along`): as
     scanned inputs, a vmapped batch's H and Jc (batch-major) would first be copied whole
-    into stage-major order. Both are read in their own (row-major) layout (:func:`_pinned`)."""
-    return _hs(blk, _pinned(_stage_hessian(blk.H, k))), _pinned(_index_along(0)(blk.Jc, k))
+    into stage-major order. Both are read in their own (row-major) layout (:func:`_pinned`);
+    H_k as a :class:`_StageH`, read by sub-blocks."""
+    return _StageH(blk, k), _pinned(_index_along(0)(blk.Jc, k))
 
 
 def _pinned(x):
@@ -202,12 +222,12 @@ def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
     K, nx, nl, nt, ng = nlp.K, nlp.nx, nlp.nlink, nlp.ntheta, nlp.ng
     ncs, nG = nlp.ncs, nlp.ng + nlp.ncb
     ix, il, it = slice(0, nx), slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
-    first, last = (k == 0).astype(Hk.dtype), (k == K - 1).astype(Hk.dtype)
+    first, last = (k == 0).astype(Jk.dtype), (k == K - 1).astype(Jk.dtype)
     link, th = jnp.asarray(nlp.link_g, int), jnp.arange(nt)
     to_link = jnp.concatenate([Hk[ix, il], Jk[:, il]], 0)  # the stage's link columns
     C = (1.0 - last) * to_link  # the next stage's, or (last stage) the final block's
     Et = jnp.concatenate([Hk[ix, it].at[:nl].add(prev_lt), Jk[:, it]], 0)  # theta columns
-    E = jnp.zeros((nx + ncs, nG), Hk.dtype).at[:, th].set(Et)
+    E = jnp.zeros((nx + ncs, nG), Jk.dtype).at[:, th].set(Et)
     E = E.at[:, link].add(last * to_link)
     E = E.at[:nx, :ng].add(first * _Hb(blk)[:nx, nx:])
     E = E.at[:nx, ng:].add(first * blk.Jb[:, :nx].T)
@@ -217,9 +237,9 @@ def _couplings(nlp: StageNLP, blk: StageBlocks, Hk, Jk, prev_lt, k):
 def _prev_link(nlp: StageNLP, blk: StageBlocks, k):
     """The previous stage's link-link and link-theta blocks of H (zero for k = 0)."""
     nx, nl, nt = nlp.nx, nlp.nlink, nlp.ntheta
-    Hp = _hs(blk, _pinned(_stage_hessian(blk.H, jnp.maximum(k - 1, 0))))
-    Hp = jnp.where(k > 0, Hp[nx : nx + nl], 0.0)
-    return Hp[:, nx : nx + nl], Hp[:, nx + nl : nx + nl + nt]
+    Hp = _StageH(blk, jnp.maximum(k - 1, 0))
+    il, it = slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
+    return jnp.where(k > 0, Hp[il, il], 0.0), jnp.where(k > 0, Hp[il, it], 0.0)
 
 
 def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, k):
@@ -227,7 +247,7 @@ def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, k):
     diagonals, and the previous stage's link blocks of H."""
     nx, nl = nlp.nx, nlp.nlink
     prev_ll, prev_lt = _prev_link(nlp, blk, k)
-    first = (k == 0).astype(Hk.dtype)
+    first = (k == 0).astype(Jk.dtype)
     Hxx = Hk[:nx, :nx] + jnp.diag(dxd) + first * _Hb(blk)[:nx, :nx]
     Hxx = Hxx.at[:nl, :nl].add(prev_ll)
     Jx = Jk[:, :nx]
