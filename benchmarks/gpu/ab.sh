@@ -2,7 +2,9 @@
 # machine, each with a cold cache of its own: first "ref", this tree with the files named in
 # REF (paths in the repository, default hzdjax/solver/ipm.py) replaced by ab/<basename>
 # (untracked: `git show REV:PATH > ab/NAME`); then "new", this tree as it is, with the
-# 16-process IPOPT pool if POOL=1. JSON and logs to $OUT; BUDGET (s) bounds the call.
+# 16-process IPOPT pool if POOL=1; then, if ALT names files, "alt": this tree with those
+# replaced by ab/alt/<basename> (a variant of the new code, e.g. another kkt.py). JSON and
+# logs to $OUT; BUDGET (s) bounds the call.
 source benchmarks/gpu/env.sh || exit 1
 use_ipopt || exit 1
 bench() {  # NAME DIR ARGS...: bench_solve from DIR (its hzdjax first on the path)
@@ -11,8 +13,14 @@ bench() {  # NAME DIR ARGS...: bench_solve from DIR (its hzdjax first on the pat
     --robot digit --tol 1e-4 --max-iter 500 --repeat "${REPEAT:-2}" --out "$OUT/$name.json" "$@" 2>&1) \
     | tee "$OUT/$name.log" | grep -E "^(repeat|first solve|waited|wall|compile_s|peak_device_mb|profile|speedup|iterations|status_counts)" 
 }
-rm -rf /tmp/ref && mkdir -p /tmp/ref && cp -r hzdjax benchmarks sweeps assets pyproject.toml /tmp/ref/
-for f in ${REF:-hzdjax/solver/ipm.py}; do cp "ab/$(basename "$f")" "/tmp/ref/$f" || exit 1; done
+tree() {  # DIR SRC FILES...: a copy of this tree in DIR, FILES replaced by SRC/<basename>
+  local dir=$1 src=$2; shift 2
+  rm -rf "$dir" && mkdir -p "$dir" && cp -r hzdjax benchmarks sweeps assets pyproject.toml "$dir/"
+  for f in "$@"; do cp "$src/$(basename "$f")" "$dir/$f" || return 1; done
+}
+tree /tmp/ref ab ${REF:-hzdjax/solver/ipm.py} || exit 1
+if [ -n "${ALT:-}" ]; then tree /tmp/alt ab/alt $ALT || exit 1; fi
 HZDJAX_CACHE=/tmp/jaxcache-ref bench ref /tmp/ref
 pool=(); [ "${POOL:-0}" = 1 ] && pool=(--ipopt-procs 16 --ipopt-points 16 --ipopt-deadline "${IPD:-150}")
 HZDJAX_CACHE=/tmp/jaxcache-new bench new "$PWD" "${pool[@]}"
+if [ -n "${ALT:-}" ]; then HZDJAX_CACHE=/tmp/jaxcache-alt bench alt /tmp/alt; fi
