@@ -92,12 +92,14 @@ def _print_program_memory(pm: dict, chunk: int) -> None:
 
 
 def profile(prob, Z0, P, chunk):
-    """Per-iteration kernels on one chunk, each batched: blocks (with Hessian), assembly +
+    """Per-iteration kernels on one chunk, each batched: blocks (with Hessian, in the form
+    the solver takes them: the stage Hessian in parts where the NLP gives them), assembly +
     factorisation, one KKT solve, one constraint evaluation."""
     nlp = prob.nlp
     Z, Pp = jnp.asarray(Z0[:chunk]), jnp.asarray(P[:chunk])
     Y = jnp.zeros((Z.shape[0], nlp.m))
-    blocks = jax.jit(jax.vmap(lambda z, y, p: nlp.stage_blocks(z, y, 1.0, p, hessian=True)))
+    blocks = jax.jit(jax.vmap(lambda z, y, p: nlp.stage_blocks(z, y, 1.0, p, hessian=True,
+                                                               compact=True)))  # fmt: skip
     blk = blocks(Z, Y, Pp)
     one_n, one_m = jnp.ones(nlp.n), jnp.full(nlp.m, 1e-2)
     fac = jax.jit(jax.vmap(lambda b: kkt.factor(nlp, b, one_n, one_m)))
