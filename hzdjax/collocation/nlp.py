@@ -17,7 +17,9 @@ Notation:
 The flat view (z = [x_0 .. x_{K-1}, g], constraints [c_0 .. c_{K-1}, b]) exposes the gradient,
 the constraint Jacobian and the lower triangle of the Lagrangian Hessian as values on fixed
 sparsity patterns (found structurally from the stage blocks), for sparse solvers (IPOPT).
-The stage view (``stage_blocks``) gives the dense per-stage blocks for structured solvers.
+The stage view (``stage_blocks``) gives the dense per-stage blocks for structured solvers
+(with ``compact``, the stage Hessian as its nonzero parts where the NLP's ``blocks_fn`` gives
+them: :class:`StageHessian`).
 """
 
 from __future__ import annotations
