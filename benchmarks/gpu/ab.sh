@@ -4,13 +4,15 @@
 # (untracked: `git show REV:PATH > ab/NAME`); then "new", this tree as it is, with the
 # 16-process IPOPT pool if POOL=1; then, if ALT names files, "alt": this tree with those
 # replaced by ab/alt/<basename> (a variant of the new code, e.g. another kkt.py). JSON and
-# logs to $OUT; BUDGET (s) bounds the call.
+# logs to $OUT; ARGS: more bench_solve arguments for every run (e.g. --no-profile: the
+# profile's own programs take tens of seconds to compile a run); BUDGET (s) bounds the call.
 source benchmarks/gpu/env.sh || exit 1
 use_ipopt || exit 1
 bench() {  # NAME DIR ARGS...: bench_solve from DIR (its hzdjax first on the path)
   local name=$1 dir=$2; shift 2
   (cd "$dir" && PYTHONPATH=/tmp/site:$dir timeout "$(left)" python3 benchmarks/bench_solve.py \
-    --robot digit --tol 1e-4 --max-iter 500 --repeat "${REPEAT:-2}" --out "$OUT/$name.json" "$@" 2>&1) \
+    --robot digit --tol 1e-4 --max-iter 500 --repeat "${REPEAT:-2}" --out "$OUT/$name.json" \
+    ${ARGS:-} "$@" 2>&1) \
     | tee "$OUT/$name.log" | grep -E "^(repeat|first solve|waited|wall|compile_s|peak_device_mb|profile|speedup|iterations|status_counts)" 
 }
 tree() {  # DIR SRC FILES...: a copy of this tree in DIR, FILES replaced by SRC/<basename>
