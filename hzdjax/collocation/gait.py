@@ -453,6 +453,14 @@ class GaitProblem:
             return 3 * lay.n, lay.nu
         return lay.n, 2 * lay.n + lay.nu
 
+    def _interval_hessian_layout(self):
+        """(T's index t in a stage's argument, the cost block's start in each of its
+        ps + 1 nodes (the link last), the block's size): :meth:`_interval_hessian`'s
+        directions and where its blocks lie."""
+        nw, ps = self.lay.size, self.per_stage
+        c0, nc = self._cost_range()
+        return (ps + 1) * nw, [j * nw + c0 for j in range(ps + 1)], nc
+
     def _interval_hessian(self, rows, w, wts):
         """The Hessian of wts . rows(w) over a stage's argument w = [x, link, theta], by
         its structure: the defects and virtual constraints are linear but for products of
@@ -461,15 +469,12 @@ class GaitProblem:
         per node over its cost variables (:meth:`_cost_range`). Those 1 + nodes x size
         directions (37 of 361 on Digit, torque cost) are pushed through the weighted
         gradient instead of all of them. Returns (T's row (nw,), [node blocks])."""
-        nw, ps = self.lay.size, self.per_stage
-        t = (ps + 1) * nw  # theta = [T, alpha]
-        c0, nc = self._cost_range()
-        dirs = np.concatenate([[t], *[j * nw + c0 + np.arange(nc) for j in range(ps + 1)]])
+        t, starts, nc = self._interval_hessian_layout()  # theta = [T, alpha]
+        dirs = np.concatenate([[t], *[s + np.arange(nc) for s in starts]])
         grad = jax.grad(lambda w: jnp.dot(wts, rows(w)))
         basis = jnp.eye(w.shape[0], dtype=w.dtype)[dirs]
         Hd = jax.vmap(lambda v: jax.jvp(grad, (w,), (v,))[1])(basis)  # rows dirs of H
-        blocks = [Hd[1 + j * nc : 1 + (j + 1) * nc, j * nw + c0 : j * nw + c0 + nc]
-                  for j in range(ps + 1)]  # fmt: skip
+        blocks = [Hd[1 + j * nc : 1 + (j + 1) * nc, s : s + nc] for j, s in enumerate(starts)]
         return Hd[0], blocks
 
     def _blocks(self, nlp, z, y, sigma, p, hessian, pre=None, compact=False):
@@ -522,11 +527,12 @@ class GaitProblem:
             Jc = Jc.at[:, j * ne : (j + 1) * ne, c].set(J_eq[nodes])
             Jc = Jc.at[:, o_in + j * ni : o_in + (j + 1) * ni, c].set(J_in[nodes])
         if hessian:  # each node's block with its running cost's; the link's cost apart
-            c0, nc = self._cost_range()
+            t, starts, nc = self._interval_hessian_layout()
+            c0 = starts[0]  # the cost block's start within a node
             blocks = [Hn[np.arange(K) * ps + j].at[:, c0 : c0 + nc, c0 : c0 + nc].add(Hcost[j])
                       for j in range(ps)] + [Hcost[ps]]  # fmt: skip
-            start = [j * nw for j in range(ps)] + [ps * nw + c0]
-            H = StageHessian(blocks, start, line, (ps + 1) * nw, nwt)
+            start = [j * nw for j in range(ps)] + [starts[ps]]
+            H = StageHessian(blocks, start, line, t, nwt)
             H = H if compact else H.dense()
         else:
             H = jnp.zeros((0, 0), z.dtype)

@@ -271,15 +271,15 @@ class StageHessian:
         """(K, nw, nw)."""
         return self._assemble(self.blocks, self.line)
 
-    def stage(self, k, read=None) -> jnp.ndarray:
-        """Stage k's (nw, nw); ``read(a, k)`` reads stage k of a part (default a[k])."""
-        read = read or (lambda a, k: a[k])
-        return self._assemble([read(B, k) for B in self.blocks], read(self.line, k))
-
     def stage_parts(self, k, read=None):
-        """Stage k's parts (blocks, line), for :meth:`sub`; ``read`` as in :meth:`stage`."""
+        """Stage k's parts (blocks, line), for :meth:`sub`; ``read(a, k)`` reads stage k
+        of a part (default a[k])."""
         read = read or (lambda a, k: a[k])
         return [read(B, k) for B in self.blocks], read(self.line, k)
+
+    def stage(self, k, read=None) -> jnp.ndarray:
+        """Stage k's (nw, nw); ``read`` as in :meth:`stage_parts`."""
+        return self._assemble(*self.stage_parts(k, read))
 
     def sub(self, parts, rows: slice, cols: slice) -> jnp.ndarray:
         """H[rows, cols] of one stage from its parts (:meth:`stage_parts`), built from the

@@ -100,11 +100,8 @@ def _final_block(nlp: StageNLP, blk: StageBlocks, dgd, dbd) -> jnp.ndarray:
     Hb, Jb = _pinned(blk.Hb), blk.Jb
     il, it = slice(nx, nx + nl), slice(nx + nl, nx + nl + nt)
     link, th = jnp.asarray(nlp.link_g, int), jnp.arange(nt)
-    H = blk.H
-    if isinstance(H, StageHessian):
-        Hsum, Hl = H.sum_stages(), _stage_hessian(H, K - 1)
-    else:
-        Hsum, Hl = H.sum(0), H[K - 1]
+    H, Hl = blk.H, _StageH(blk, K - 1, scaled=False)  # hs: on G's Hessian part, below
+    Hsum = H.sum_stages() if isinstance(H, StageHessian) else H.sum(0)
     G = jnp.zeros((ng + nlp.ncb, ng + nlp.ncb), Hb.dtype)
     G = G.at[th[:, None], th[None, :]].add(Hsum[it, it])
     G = G.at[link[:, None], link[None, :]].add(Hl[il, il])
@@ -165,32 +162,22 @@ def _update_along(axis: int):
     return _along(_update_op, axis)
 
 
-def _stage_hessian(H, k):
-    """Stage k's Hessian block (nw, nw) of a StageBlocks.H, dense or in parts (a
-    :class:`StageHessian`, assembled from its parts' stage k), read in place
-    (:func:`_index_along`)."""
-    if isinstance(H, StageHessian):
-        return H.stage(k, lambda a, k: _pinned(_index_along(0)(a, k)))
-    return _index_along(0)(H, k)
-
-
 class _StageH:
-    """Stage k's Hessian block, read by sub-blocks (``Hk[rows, cols]``, slices) with the
-    blocks' factor ``hs``: from the dense stack, stage k read in place and sliced; from a
-    :class:`StageHessian`, only the parts that meet the sub-block (no assembly of the
-    whole stage block)."""
+    """Stage k's Hessian block, read by sub-blocks (``Hk[rows, cols]``, slices), times the
+    blocks' factor ``hs`` if ``scaled``: from the dense stack, stage k read in place
+    (:func:`_index_along`) and sliced; from a :class:`StageHessian`, only the parts that
+    meet the sub-block (no assembly of the whole stage block)."""
 
-    def __init__(self, blk: StageBlocks, k):
-        self.blk, H = blk, blk.H
+    def __init__(self, blk: StageBlocks, k, scaled: bool = True):
+        self.blk, self.scaled, H = blk, scaled, blk.H
         read = lambda a, k: _pinned(_index_along(0)(a, k))  # noqa: E731
         self.parts = H.stage_parts(k, read) if isinstance(H, StageHessian) else read(H, k)
 
     def __getitem__(self, idx):
         rows, cols = idx
         H = self.blk.H
-        if isinstance(H, StageHessian):
-            return _hs(self.blk, H.sub(self.parts, rows, cols))
-        return _hs(self.blk, self.parts[rows, cols])
+        x = H.sub(self.parts, rows, cols) if isinstance(H, StageHessian) else self.parts[idx]
+        return _hs(self.blk, x) if self.scaled else x
 
 
 def _stage(blk: StageBlocks, k):
