@@ -101,6 +101,7 @@ class GaitConfig:
     # 118.6 at 16, 34.7 MB a gait of temporaries against 21.9, below the rest of the
     # iteration's 45.3, the solver's peak): the Digit sweeps and bench_solve.py set it. On
     # this project's 2-core CPU 24 compiled slower (the Digit gait tests 305 s against 266)
+    # (the intervals' Hessians do not use it since 4904a4c: 37 directions, _interval_hessian)
     hessian_chunk: int = 16
     # the solvers' internal objective factor (None: OBJECTIVE_SCALE of the cost, filled in
     # at construction, so equal settings give equal configs); reported costs are unscaled
