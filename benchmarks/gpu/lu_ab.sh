@@ -4,7 +4,8 @@
 # each's compile time), with XLA's own flags and with XLA_FLAGS=$LU_XLA_FLAGS (default
 # --xla_gpu_enable_triton_gemm=false: a guess at the blocked LU's 36 s compile at panel 32 on
 # the H200 of 2026-12-25, the trailing update's gather + product fused into a Triton GEMM
-# and autotuned; not verified); then (2) the 11 x 11 grid (bench_solve, tol 1e-4, repeat 1,
+# and autotuned; not verified), and XLA's trace of the panel-32 compile (gpu/lu_compile_trace.py);
+# then (2) the 11 x 11 grid (bench_solve, tol 1e-4, repeat 1,
 # no profile), LAPACK's first, then the blocked LU with the 16-process IPOPT pool (POOL=0:
 # without), at the fastest kernel setting (panel, warps, flags) of those that compiled in
 # under 15 s (set in this copy's hzdjax/solver/lu.py), by gpu/ab.sh (ref.json / new.json).
@@ -18,6 +19,9 @@ kern() {  # NAME [XLA flags]
 }
 kern default
 kern flags "$flags"
+# where the panel-32 LU's compile time goes (XLA's trace events, XLA's own flags)
+timeout 150 python3 benchmarks/gpu/lu_compile_trace.py --spec 32:8 --top 30 \
+  --out "$OUT/compile-trace.json" 2>&1 | tee "$OUT/compile-trace.log" | head -n 34
 pick=$(python3 - "$OUT" <<'PY'
 import json, sys
 best = None  # the fastest kernel among those compiling in under 15 s: (ms, spec, flags)
