@@ -91,11 +91,11 @@ def _print_program_memory(pm: dict, chunk: int) -> None:
           f"{mb(states + blocks + temp):.1f}", flush=True)  # fmt: skip
 
 
-def profile(prob, Z0, P, chunk, lu: str = "lapack"):
+def profile(prob, Z0, P, chunk, lu: str = "lapack", elimination: str = "forward"):
     """Per-iteration kernels on one chunk, each batched: blocks (with Hessian, in the form
     the solver takes them: the stage Hessian in parts where the NLP gives them), assembly +
-    factorisation (the pivots' LU ``lu``, as the solver's), one KKT solve, one constraint
-    evaluation."""
+    factorisation (the pivots' LU ``lu`` and the ``elimination``, as the solver's), one KKT
+    solve, one constraint evaluation."""
     nlp = prob.nlp
     Z, Pp = jnp.asarray(Z0[:chunk]), jnp.asarray(P[:chunk])
     Y = jnp.zeros((Z.shape[0], nlp.m))
@@ -103,7 +103,9 @@ def profile(prob, Z0, P, chunk, lu: str = "lapack"):
                                                                compact=True)))  # fmt: skip
     blk = blocks(Z, Y, Pp)
     one_n, one_m = jnp.ones(nlp.n), jnp.full(nlp.m, 1e-2)
-    fac = jax.jit(jax.vmap(lambda b: kkt.factor(nlp, b, one_n, one_m, lu=lu)))
+    fac = jax.jit(
+        jax.vmap(lambda b: kkt.factor(nlp, b, one_n, one_m, lu=lu, elimination=elimination))
+    )
     F = fac(blk)
     sol = jax.jit(jax.vmap(lambda b, f: kkt.solve(nlp, b, f, jnp.ones(nlp.n + nlp.m))))
     ev = jax.jit(jax.vmap(nlp.evaluate))
@@ -284,6 +286,9 @@ def main(argv=None) -> int:
                     help="our solver's Newton-matrix test (IpmOptions.inertia)")  # fmt: skip
     ap.add_argument("--lu", choices=kkt.LU_METHODS, default="lapack",
                     help="the stage pivots' LU (IpmOptions.lu)")  # fmt: skip
+    ap.add_argument("--elimination", choices=("auto", *kkt.ELIMINATIONS), default="auto",
+                    help="the stage chain's elimination (IpmOptions.elimination; auto: "
+                         "two_ended on a GPU, forward on a CPU)")  # fmt: skip
     ap.add_argument("--ipopt-procs", type=int, default=0)
     ap.add_argument("--ipopt-points", type=int, default=16)
     ap.add_argument(
@@ -363,10 +368,10 @@ def main(argv=None) -> int:
     B = len(pts)
     opts = ipm.IpmOptions(max_iter=args.max_iter, tol=args.tol,
                           constr_viol_tol=args.constr_viol_tol, inertia=args.inertia,
-                          lu=args.lu)  # fmt: skip
+                          lu=args.lu, elimination=args.elimination)  # fmt: skip
     settings = {"robot": robot.name, "intervals": args.intervals, "tol": args.tol,
                 "constr_viol_tol": args.constr_viol_tol, "max_iter": args.max_iter,
-                "lu": opts.lu}  # fmt: skip
+                "lu": opts.lu, "elimination": opts.stage_elimination()}  # fmt: skip
     out = Path(args.out or REPO / f"benchmarks/results/solve-{robot.name}-"
                f"{'ipopt' if args.ipopt_only else jax.devices()[0].platform}.json")  # fmt: skip
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -552,7 +557,7 @@ def main(argv=None) -> int:
     _write_json(out, res)  # again below, with the rest
     print(f"our solver: {res['status_counts']}, {t_solve:.1f} s, wrote {out}", flush=True)
     if not args.no_profile:
-        res["profile"] = profile(prob, Z0, P, chunk, opts.lu)
+        res["profile"] = profile(prob, Z0, P, chunk, opts.lu, opts.stage_elimination())
         print(f"profile: {res['profile']}", flush=True)
     if args.ipopt_procs:
         if warm is not None:

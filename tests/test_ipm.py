@@ -231,10 +231,12 @@ def test_polish_step_is_least_change_feasibility(prob, batch):
     assert np.abs(J.T @ lam - g).max() <= 1e-6 * np.abs(g).max()
 
 
-@pytest.mark.parametrize("lu", ["lapack", "blocked"])
-def test_kkt_solve_matches_dense(prob, batch, lu):
+@pytest.mark.parametrize("lu, elim", [("lapack", "forward"), ("blocked", "forward"),
+                                      ("lapack", "two_ended")])  # fmt: skip
+def test_kkt_solve_matches_dense(prob, batch, lu, elim):
     """The stage-by-stage factorisation and solve against a dense solve, with either LU of
-    the stage pivots (blocked: hzdjax.solver.lu, the GPU's, here in Pallas's interpreter)."""
+    the stage pivots (blocked: hzdjax.solver.lu, the GPU's, here in Pallas's interpreter)
+    and either elimination order (two-ended: the GPU's default)."""
     nlp = prob.nlp
     rng = np.random.default_rng(3)
     z = jnp.asarray(batch[0][0])
@@ -245,7 +247,8 @@ def test_kkt_solve_matches_dense(prob, batch, lu):
     K = kkt.dense(nlp, blk, zd, dd)
     assert np.abs(K - K.T).max() < 1e-10
     r = rng.normal(size=nlp.n + nlp.m)
-    u = np.asarray(kkt.solve(nlp, blk, kkt.factor(nlp, blk, zd, dd, lu=lu), jnp.asarray(r)))
+    fac = kkt.factor(nlp, blk, zd, dd, lu=lu, elimination=elim)
+    u = np.asarray(kkt.solve(nlp, blk, fac, jnp.asarray(r)))
     np.testing.assert_allclose(u, np.linalg.solve(K, r), rtol=0, atol=1e-8 * np.abs(u).max())
 
 
@@ -273,11 +276,13 @@ def _chain_nlp(K: int, seed: int = 0):
                     -np.ones(ng), np.ones(ng))  # fmt: skip
 
 
-@pytest.mark.parametrize("K", [1, 3])
-def test_kkt_stage_counts_match_dense(K):
+@pytest.mark.parametrize("K, elim", [(1, "forward"), (3, "forward"), (1, "two_ended"),
+                                     (2, "two_ended"), (5, "two_ended")])  # fmt: skip
+def test_kkt_stage_counts_match_dense(K, elim):
     """The stage-by-stage factorisation at other stage counts than the gait's (one stage:
     first and last at once) solves the dense KKT system and counts its negative
-    eigenvalues, with the Hessian indefinite and shifted."""
+    eigenvalues, with the Hessian indefinite and shifted; the two-ended elimination with
+    no pair step (K = 1, 2: one or two middle stages) and with two (K = 5)."""
     nlp = _chain_nlp(K, seed=K)
     rng = np.random.default_rng(K)
     z = jnp.asarray(rng.normal(size=nlp.n) * 0.5)
@@ -288,7 +293,7 @@ def test_kkt_stage_counts_match_dense(K):
     for shift in (0.0, 50.0):
         zd = jnp.asarray(rng.uniform(0.0, 1e-2, nlp.n) + shift)
         Kd = kkt.dense(nlp, blk, zd, dd)
-        fac = kkt.factor(nlp, blk, zd, dd, inertia=True)
+        fac = kkt.factor(nlp, blk, zd, dd, inertia=True, elimination=elim)
         u = np.asarray(kkt.solve(nlp, blk, fac, jnp.asarray(r)))
         want = np.linalg.solve(Kd, r)
         np.testing.assert_allclose(u, want, rtol=0, atol=1e-9 * np.abs(want).max())
@@ -473,3 +478,29 @@ def test_blocked_lu_same_solutions(prob, batch, ipm_solutions):
         assert ours.status == ref.status and ours.iterations == ref.iterations
         if ref.status == Status.CONVERGED:
             np.testing.assert_allclose(ours.z, ref.z, rtol=0, atol=1e-8 * np.abs(ref.z).max())
+
+
+def test_two_ended_elimination_same_solutions(prob, batch, ipm_solutions):
+    """The solver with the stage chain eliminated from both ends (IpmOptions.elimination =
+    "two_ended", the GPU's default; "auto" is "forward" on this CPU): the same statuses,
+    iterations and solutions as the forward elimination's (the fixture's)."""
+    import dataclasses
+
+    solver, sols = ipm_solutions
+    assert solver.options.stage_elimination() == "forward"  # the fixture's, on a CPU
+    o = dataclasses.replace(solver.options, elimination="two_ended")
+    two = IpmSolver(prob.nlp, batch[1][0], o).solve_batch(*batch)
+    for ours, ref in zip(two, sols, strict=True):
+        assert ours.status == ref.status and ours.iterations == ref.iterations
+        if ref.status == Status.CONVERGED:
+            np.testing.assert_allclose(ours.z, ref.z, rtol=0, atol=1e-8 * np.abs(ref.z).max())
+            assert abs(ours.objective - ref.objective) <= 1e-9 * abs(ref.objective)
+
+
+def test_elimination_option_errors():
+    with pytest.raises(ValueError, match="IpmOptions.elimination: 'auto', 'forward' or "
+                       "'two_ended', got 'backward'"):  # fmt: skip
+        IpmOptions(elimination="backward")
+    with pytest.raises(ValueError, match="'two_ended' takes lu 'lapack', got 'blocked'"):
+        IpmOptions(elimination="two_ended", lu="blocked")
+    assert IpmOptions(lu="blocked").stage_elimination() == "forward"

@@ -43,6 +43,7 @@ def main() -> None:
     wall = time.perf_counter() - t
     agg: collections.Counter = collections.Counter()
     count: collections.Counter = collections.Counter()
+    longest: dict = collections.defaultdict(list)  # name -> [(s, args)] of single events
     for path in glob.glob(f"{log}/**/*.trace.json.gz", recursive=True):
         d = json.load(gzip.open(path))
         for e in d["traceEvents"] if isinstance(d, dict) else d:
@@ -50,17 +51,23 @@ def main() -> None:
             if e.get("ph") == "X" and not name.startswith("$"):
                 agg[name] += e.get("dur", 0) / 1e6
                 count[name] += 1
+                longest[name].append((e.get("dur", 0) / 1e6, e.get("args", {})))
     top = agg.most_common(a.top)
     print(f"{jax.devices()[0].device_kind}, jax {jax.__version__}: lower + compile of the "
           f"blocked LU, batch {a.batch}, n {a.n}, {a.spec}: {wall:.1f} s")  # fmt: skip
     print(f"{'s (summed)':>11} {'count':>6}  event")
     for name, s in top:
         print(f"{s:>11.2f} {count[name]:>6}  {name[:110]}")
+    for name, _ in top[:6]:  # what the longest single events were (their arguments)
+        for s, args in sorted(longest[name], key=lambda x: -x[0])[:4]:
+            print(f"  {name[:40]}: {s:.2f} s {json.dumps(args)[:200]}")
     if a.out:
         with open(a.out, "w") as fh:
             json.dump({"device": jax.devices()[0].device_kind, "jax": jax.__version__,
                        "batch": a.batch, "n": a.n, "spec": a.spec, "wall_s": wall,
-                       "events_s": {k: [v, count[k]] for k, v in top}}, fh, indent=1)  # fmt: skip
+                       "events_s": {k: [v, count[k]] for k, v in top},
+                       "longest": {k: sorted(longest[k], key=lambda x: -x[0])[:20]
+                                   for k, _ in top[:10]}}, fh, indent=1)  # fmt: skip
 
 
 if __name__ == "__main__":

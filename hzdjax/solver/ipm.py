@@ -96,12 +96,31 @@ class IpmOptions:
     # compiled for minutes on an H200, benchmarks/README.md). The same pivots and factors
     # to rounding either way.
     lu: str = "lapack"
+    # the stage chain's elimination (kkt.factor's elimination): "forward", "two_ended" (from
+    # both ends at once: 6 dependent LUs instead of Digit's 10, ~12 % off a GPU solve, 8 MB a
+    # gait more; benchmarks/README.md) or "auto": "two_ended" on a GPU, "forward" on a CPU
+    # (where jaxlib 0.10.2's runtime hung on the two-ended Digit program, as on the inertia
+    # variant's batches: see solve_states). The same solutions to rounding.
+    elimination: str = "auto"
 
     def __post_init__(self):
         if self.inertia not in ("curvature", "inertia"):
             raise ValueError(f"IpmOptions.inertia: 'curvature' or 'inertia', got {self.inertia!r}")
         if self.lu not in kkt.LU_METHODS:
             raise ValueError(f"IpmOptions.lu: 'lapack' or 'blocked', got {self.lu!r}")
+        if self.elimination not in ("auto", *kkt.ELIMINATIONS):
+            raise ValueError(f"IpmOptions.elimination: 'auto', 'forward' or 'two_ended', "
+                             f"got {self.elimination!r}")  # fmt: skip
+        if self.elimination == "two_ended" and self.lu != "lapack":
+            raise ValueError(f"IpmOptions.elimination 'two_ended' takes lu 'lapack', "
+                             f"got {self.lu!r}")  # fmt: skip
+
+    def stage_elimination(self) -> str:
+        """The elimination the factorisation uses ("auto" resolved for jax's default
+        backend; "forward" with the blocked LU)."""
+        if self.elimination != "auto":
+            return self.elimination
+        return "forward" if jax.default_backend() == "cpu" or self.lu != "lapack" else "two_ended"
 
 
 class Problem(NamedTuple):
@@ -316,7 +335,8 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
 
     def attempt(dw):
         zd = Sz + dw
-        fac = kkt.factor(nlp, blk, zd, D, inertia=o.inertia == "inertia", lu=o.lu)
+        fac = kkt.factor(nlp, blk, zd, D, inertia=o.inertia == "inertia", lu=o.lu,
+                         elimination=o.stage_elimination())  # fmt: skip
         # the step and its normal component in one solve (two right-hand sides: one copy of
         # the solve's code, its couplings rebuilt once), then the refinement's, in a loop
         u, un = jax.vmap(lambda r: kkt.solve(nlp, blk, fac, r))(jnp.stack([rhs, rhs_n]))

@@ -37,12 +37,34 @@ from hzdjax.collocation.nlp import StageBlocks, StageHessian, StageNLP
 from hzdjax.solver import lu as blocked_lu
 
 LU_METHODS = ("lapack", "blocked")  # the stage pivots' LU and coupling solve (factor's lu)
+# the stage chain's elimination order (factor's elimination): from the first stage, or from
+# both ends at once (a shorter chain of dependent LUs; see _order)
+ELIMINATIONS = ("forward", "two_ended")
 
 
 class Factor(NamedTuple):
     lu: jnp.ndarray  # (K, nb, nb) LU of the Schur pivots S_k
     piv: jnp.ndarray  # (K, nb)
     fill: jnp.ndarray  # (K, nlink, nG) the fill of earlier eliminations in E_k's link rows
+    G_lu: jnp.ndarray  # (nG, nG) LU of the final Schur complement
+    G_piv: jnp.ndarray
+    neg: jnp.ndarray  # () the KKT matrix's negative eigenvalues (-1: not counted)
+
+
+class TwoEndedFactor(NamedTuple):
+    """The factor of the two-ended elimination (``factor(..., elimination="two_ended")``)."""
+
+    # per stage in elimination order (_order): the pair steps' (pair step i at 2i: stage i,
+    # at 2i + 1: stage K - 1 - i), then the middle stages' (written after the pair loop:
+    # apart, else XLA copies the whole stack to write them into it)
+    lu: jnp.ndarray  # (2P, nb, nb) LU of the Schur pivots S_k
+    piv: jnp.ndarray  # (2P, nb)
+    fill: jnp.ndarray  # (2P, nlink, nG) the fill of E_k: from its left neighbour (added to
+    # its link rows) or, in the backward chain, its right one (times C_k) (see factor)
+    lu_m: jnp.ndarray  # (K - 2P, nb, nb) the middle stages'
+    piv_m: jnp.ndarray
+    fill_m: jnp.ndarray  # (K - 2P, nlink, nG) from the left neighbour
+    fill_r: jnp.ndarray  # (nlink, nG) the backward chain's fill of the last middle stage
     G_lu: jnp.ndarray  # (nG, nG) LU of the final Schur complement
     G_piv: jnp.ndarray
     neg: jnp.ndarray  # () the KKT matrix's negative eigenvalues (-1: not counted)
@@ -122,6 +144,14 @@ def _index_op(a, k, axis):
 
 def _update_op(a, x, k, axis):
     return jax.lax.dynamic_update_index_in_dim(a, x, k, axis)
+
+
+def _pair_index_op(a, k, axis):
+    return jax.lax.dynamic_slice_in_dim(a, 2 * k, 2, axis)
+
+
+def _pair_update_op(a, x, k, axis):
+    return jax.lax.dynamic_update_slice_in_dim(a, x, 2 * k, axis)
 
 
 @functools.cache
@@ -245,16 +275,48 @@ def _stage_kkt(nlp: StageNLP, blk: StageBlocks, Hk, Jk, dxd, dyd, k):
     return (A, *_couplings(nlp, blk, Hk, Jk, prev_lt, k))
 
 
-def _solve_couplings(nlp: StageNLP, blk: StageBlocks, fill, k):
-    """Stage k's C_k and E_k as the factorisation eliminated with them (E_k with its fill)."""
+def _solve_couplings(nlp: StageNLP, blk: StageBlocks, fill, k, back=False, fill_r=None):
+    """Stage k's C_k and E_k as the factorisation eliminated with them: E_k with the fill
+    of its left neighbour in its link rows, or (``back``, a stage of the backward chain)
+    C_k times the fill of its right neighbour; ``fill_r``: both (the last middle stage)."""
+    k = jnp.asarray(k)
     Hk, Jk = _stage(blk, k)
     C, E = _couplings(nlp, blk, Hk, Jk, _prev_link(nlp, blk, k)[1], k)
-    return C, E.at[: nlp.nlink].add(fill)
+    if back:
+        return C, E + C @ fill
+    E = E.at[: nlp.nlink].add(fill)
+    return C, E if fill_r is None else E + C @ fill_r
+
+
+def _order(K: int):
+    """The elimination order: P = (K - 1) // 2 pair steps, step i eliminating stage i (the
+    forward chain, from the first stage) and stage K - 1 - i (the backward chain, from the
+    last) in one batched LU; then the middle stages P .. K - 1 - P (one or two) forward, the
+    last of them taking both chains' fill. Every pivot is a Schur complement of the same
+    symmetric matrix, the stages only eliminated in another order: the dependent chain of
+    LUs is P + K - 2P long (Digit, K = 10: 6) instead of K."""
+    P = (K - 1) // 2
+    return P, list(range(P, K - P))
+
+
+PAIR_GROUPS = 1  # column groups of the pair steps' coupling solves (see factor)
+
+
+def _column_groups(n: int, groups: int) -> list[slice]:
+    """``groups`` contiguous slices covering range(n), sizes within one of each other."""
+    edges = [round(n * g / groups) for g in range(groups + 1)]
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
 def factor(
-    nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia: bool = False, lu: str = "lapack"
-) -> Factor:
+    nlp: StageNLP,
+    blk: StageBlocks,
+    dz_diag,
+    dy_diag,
+    inertia: bool = False,
+    lu: str = "lapack",
+    elimination: str = "forward",
+) -> Factor | TwoEndedFactor:
     """Assemble and factorise the KKT system stage by stage (each stage's blocks are built
     inside the elimination, so the assembled matrix never exists whole: only the factor).
     dz_diag (n,) = Sigma + dw is added to the primal diagonal, -dy_diag (m,) (= -D) to the
@@ -264,7 +326,23 @@ def factor(
     LDL^T; the KKT matrix has the right inertia when ``neg`` is m (each block's count on a
     congruent, equilibrated copy: :func:`_negatives`). ``lu``: the pivots' LU and coupling
     solve, "lapack" (``jax.scipy.linalg``'s) or "blocked" (:mod:`hzdjax.solver.lu`'s, for a
-    GPU): the same factor and solutions to rounding."""
+    GPU): the same factor and solutions to rounding. ``elimination``: "forward" (stage 0 to
+    K - 1, then the final block) or "two_ended" (from both ends of the chain at once,
+    :func:`_order`; "lapack" only); the same solutions to rounding. :func:`solve` reads
+    either factor."""
+    if lu not in LU_METHODS:
+        raise ValueError(f"kkt.factor: lu one of {LU_METHODS}, got {lu!r}")
+    if elimination not in ELIMINATIONS:
+        raise ValueError(f"kkt.factor: elimination one of {ELIMINATIONS}, got {elimination!r}")
+    if elimination == "two_ended":
+        if lu != "lapack":
+            raise ValueError(f"kkt.factor: elimination 'two_ended' takes lu 'lapack', got {lu!r}")
+        return _factor_two_ended(nlp, blk, dz_diag, dy_diag, inertia)
+    return _factor_forward(nlp, blk, dz_diag, dy_diag, inertia, lu == "blocked")
+
+
+def _factor_forward(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia, blocked):
+    """:func:`factor` from the first stage to the last (``blocked``: the blocked LU)."""
     K, nx, nl, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ncs
     dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
     dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
@@ -272,9 +350,6 @@ def factor(
     nG = G0.shape[0]
 
     put = _update_along(0)
-    if lu not in LU_METHODS:
-        raise ValueError(f"kkt.factor: lu one of {LU_METHODS}, got {lu!r}")
-    blocked = lu == "blocked"
 
     def body(carry, inp):
         fill_A, fill_E, G, stacks = carry
@@ -310,6 +385,99 @@ def factor(
     return Factor(lu, piv, fill, G_lu, G_piv, neg)
 
 
+def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia):
+    """:func:`factor` from both ends of the stage chain at once (:func:`_order`).
+
+    A forward stage k passes on to stage k + 1 the fill -C_k^T S_k^-1 [C_k, E_k] (its link
+    rows); a backward stage j passes on to stage j - 1 the fill -C_{j-1} (S_j^-1)_l [I_l, E_j]
+    (rows l: the link columns through which B_{j-1} couples to B_j), of rank nlink: only the
+    nlink x nlink and nlink x nG factors are carried and stored, and applied through C_{j-1}."""
+    K, nx, nl, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ncs
+    dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
+    dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
+    G0 = _final_block(nlp, blk, dgd, dbd)
+    nG = G0.shape[0]
+    dt, nb = G0.dtype, nx + ncs
+    P, middle = _order(K)
+    eye_l = jnp.eye(nb, nl, dtype=dt)  # [I_l; 0]: the link rows
+    put2 = _along(_pair_update_op, 0)
+
+    def pivot(k, fl, fr):
+        """Stage k's Schur pivot S, coupling C and E with the fills fl = (A, E) of its left
+        neighbour (link rows) and fr of its right one (through C); None: no fill."""
+        k = jnp.asarray(k)
+        Hk, Jk = _stage(blk, k)
+        A, C, E = _stage_kkt(nlp, blk, Hk, Jk, dxd[k], dyd[k], k)
+        if fl is not None:
+            A, E = A.at[:nl, :nl].add(fl[0]), E.at[:nl].add(fl[1])
+        if fr is not None:
+            A, E = A + C @ fr[0] @ C.T, E + C @ fr[1]
+        return A, C, E
+
+    def count(S):
+        return _negatives(S) if inertia else jnp.asarray(0)
+
+    def pair(carry, i):
+        fl, fr, G, stacks = carry
+        kf, kb = i, K - 1 - i
+        Sf, Cf, Ef = pivot(kf, fl, None)
+        Sb, _, Eb = pivot(kb, None, fr)
+        lu, piv = jsl.lu_factor(jnp.stack([Sf, Sb]))  # one batched LU for both chains
+        R = jnp.stack([Cf, eye_l])  # the coupling to the next stage in each chain's order
+        E = jnp.stack([Ef, Eb])
+        # S^-1 [R, E] in column groups, one after the other (a barrier between): the two
+        # stages' solves at once would double the loop's largest temporaries
+        FA, FE, dG = None, [], []
+        for c, cols in enumerate(_column_groups(nG, PAIR_GROUPS)):
+            rhs = E[..., cols]
+            if c == 0:
+                rhs = jnp.concatenate([R, rhs], 2)
+            X = jsl.lu_solve((lu, piv), rhs)
+            if c == 0:
+                FA, X = -jnp.einsum("pbi,pbj->pij", R, X[..., :nl]), X[..., nl:]
+            FE.append(-jnp.einsum("pbi,pbj->pij", R, X))
+            dG.append(jnp.einsum("pbi,pbj->ij", E, X))
+            FE, dG, lu, E = jax.lax.optimization_barrier((FE, dG, lu, E))
+        FE, G = jnp.concatenate(FE, 2), G - jnp.concatenate(dG, 1)
+        stored = (_pinned(lu), piv, jnp.stack([fl[1], fr[1]]))  # both stages in one slab: in place
+        stacks = tuple(_pinned(put2(a, x, i)) for a, x in zip(stacks, stored, strict=True))
+        carry = ((FA[0], FE[0]), (FA[1], FE[1]), G, stacks)
+        return carry, count(Sf) + count(Sb)
+
+    # the factor's stacks are written in place in the loop's carry (batch-major under vmap,
+    # as the solves read them: as the scan's outputs they would be stage-major, and copied
+    # whole into batch-major order and back, 2 x 13.6 MB a Digit gait)
+    stacks = (jnp.zeros((2 * P, nb, nb), dt), jnp.zeros((2 * P, nb), jnp.int32),
+              jnp.zeros((2 * P, nl, nG), dt))  # fmt: skip
+    zero = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt))
+    carry = (zero, zero, G0, stacks)
+    neg = jnp.asarray(0)
+    if P:
+        carry, negs = jax.lax.scan(pair, carry, jnp.arange(P))
+        neg = negs.sum()
+    fl, fr, G, (lu_s, piv_s, fill_s) = carry
+    mid = []
+    for j, k in enumerate(middle):  # forward; the last takes the backward chain's fill too
+        last = j == len(middle) - 1
+        # k through a barrier with the loop's result: else XLA builds the middle pivots'
+        # blocks (they need no fill) before the loop, live all through it (2.7 MB a gait)
+        k, G = jax.lax.optimization_barrier((jnp.asarray(k), G))
+        S, C, E = pivot(k, fl, fr if last else None)
+        lu, piv = jsl.lu_factor(S)
+        mid.append((lu, piv, fl[1]))
+        neg = neg + count(S)
+        if last:
+            G = G - E.T @ jsl.lu_solve((lu, piv), E)
+        else:
+            X = jsl.lu_solve((lu, piv), jnp.concatenate([C, E], 1))
+            fl = (-C.T @ X[:, :nl], -C.T @ X[:, nl:])
+            G = G - E.T @ X[:, nl:]
+    G_lu, G_piv = jsl.lu_factor(G)
+    neg = neg + _negatives(G) if inertia else jnp.asarray(-1)
+    lu_m, piv_m, fill_m = (jnp.stack(a) for a in zip(*mid, strict=True))
+    return TwoEndedFactor(lu_s, piv_s, fill_s, lu_m, piv_m, fill_m, fr[1], G_lu, G_piv, neg)
+
+
 def _negatives(S: jnp.ndarray) -> jnp.ndarray:
     """Negative eigenvalues of the symmetric S (its symmetric part), counted on the
     congruent D S D, D = diag(1 / sqrt(row max |S_ij|)), which has the same inertia
@@ -324,9 +492,16 @@ def _negatives(S: jnp.ndarray) -> jnp.ndarray:
     return jnp.sum(jnp.linalg.eigvalsh(0.5 * (S + S.T)) < 0)
 
 
-def solve(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray) -> jnp.ndarray:
+def solve(nlp: StageNLP, blk: StageBlocks, fac: Factor | TwoEndedFactor, r: jnp.ndarray):
     """Solve the KKT system factored by ``factor(nlp, blk, ...)`` for a right-hand side
-    r = [r_z (n), r_y (m)] (flat order)."""
+    r = [r_z (n), r_y (m)] (flat order): forward substitution in the factor's elimination
+    order, then back substitution in the reverse order."""
+    if isinstance(fac, TwoEndedFactor):
+        return _solve_two_ended(nlp, blk, fac, r)
+    return _solve_forward(nlp, blk, fac, r)
+
+
+def _solve_forward(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray):
     K, nx, ncs, nl = nlp.K, nlp.nx, nlp.ncs, nlp.nlink
     n = nlp.n
     rz, ry = r[:n], r[n:]
@@ -356,6 +531,81 @@ def solve(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray) -> jnp.n
         return uk[:nl], uk
 
     _, U = jax.lax.scan(bwd, jnp.zeros(nl, r.dtype), (Rm, ks), reverse=True)
+    dz = jnp.concatenate([U[:, :nx].reshape(-1), uG[: nlp.ng]])
+    dy = jnp.concatenate([U[:, nx:].reshape(-1), uG[nlp.ng :]])
+    return jnp.concatenate([dz, dy])
+
+
+def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jnp.ndarray):
+    K, nx, ncs, nl = nlp.K, nlp.nx, nlp.ncs, nlp.nlink
+    n = nlp.n
+    rz, ry = r[:n], r[n:]
+    R = jnp.concatenate([rz[: K * nx].reshape(K, nx), ry[: K * ncs].reshape(K, ncs)], 1)
+    rG = jnp.concatenate([rz[K * nx :], ry[K * ncs :]])
+    P, middle = _order(K)
+    get = _index_along(0)
+
+    def pair(i):  # pair step i's factor (both stages) and couplings, read in place
+        lu, piv, fill = (_pinned(_along(_pair_index_op, 0)(a, i)) for a in fac[:3])
+        f = _solve_couplings(nlp, blk, fill[0], i)
+        b = _solve_couplings(nlp, blk, fill[1], K - 1 - i, back=True)
+        return (lu, piv), f, b
+
+    def lu_solve2(lp, b):  # both chains' stages in one batched solve
+        return jsl.lu_solve(lp, b[..., None])[..., 0]
+
+    def fwd(carry, i):
+        ff, fb, rG = carry
+        kf, kb = i, K - 1 - i
+        lp, (Cf, Ef), (Cb, Eb) = pair(i)
+        rf = get(R, kf).at[:nl].add(ff)
+        rb = get(R, kb) + Cb @ fb
+        x = lu_solve2(lp, jnp.stack([rf, rb]))
+        carry = (-Cf.T @ x[0], -x[1, :nl], rG - Ef.T @ x[0] - Eb.T @ x[1])
+        return carry, jnp.stack([rf, rb])
+
+    zero = jnp.zeros(nl, r.dtype)
+    carry, Rm = (zero, zero, rG), None
+    if P:
+        carry, Rm = jax.lax.scan(fwd, carry, jnp.arange(P))
+    ff, fb, rG = carry
+    mids = []
+    for j, k in enumerate(middle):
+        last = j == len(middle) - 1
+        lp, fill = (fac.lu_m[j], fac.piv_m[j]), fac.fill_m[j]
+        C, E = _solve_couplings(nlp, blk, fill, k, fill_r=fac.fill_r if last else None)
+        rk = R[k].at[:nl].add(ff)
+        if last:
+            rk = rk + C @ fb
+        xr = jsl.lu_solve(lp, rk)
+        ff, rG = -C.T @ xr, rG - E.T @ xr
+        mids.append((lp, C, E, rk))
+    uG = jsl.lu_solve((fac.G_lu, fac.G_piv), rG)
+
+    U = jnp.zeros((K, nx + ncs), r.dtype)
+    vf = vb = zero
+    for j in reversed(range(len(middle))):
+        lp, C, E, rk = mids[j]
+        last = j == len(middle) - 1
+        uk = jsl.lu_solve(lp, rk - E @ uG - (0.0 if last else C @ vf))
+        U = U.at[middle[j]].set(uk)
+        vf = uk[:nl]
+        if last:
+            vb = C.T @ uk
+
+    if P:
+
+        def bwd(carry, inp):
+            vf, vb, U = carry
+            rm, i = inp
+            kf, kb = i, K - 1 - i
+            lp, (Cf, Ef), (Cb, Eb) = pair(i)
+            b = jnp.stack([rm[0] - Cf @ vf - Ef @ uG, rm[1].at[:nl].add(-vb) - Eb @ uG])
+            u = lu_solve2(lp, b)
+            U = _update_along(0)(_update_along(0)(U, u[0], kf), u[1], kb)
+            return (u[0, :nl], Cb.T @ u[1], U), None
+
+        (_, _, U), _ = jax.lax.scan(bwd, (vf, vb, U), (Rm, jnp.arange(P)), reverse=True)
     dz = jnp.concatenate([U[:, :nx].reshape(-1), uG[: nlp.ng]])
     dy = jnp.concatenate([U[:, nx:].reshape(-1), uG[nlp.ng :]])
     return jnp.concatenate([dz, dy])
