@@ -7,7 +7,7 @@
 # logs to $OUT; ARGS: more bench_solve arguments for every run (e.g. --no-profile: the
 # profile's own programs take tens of seconds to compile a run), REF_ARGS, NEW_ARGS and
 # ALT_ARGS for one run each (e.g. REF="" REF_ARGS="--lu lapack": this tree as it is, another
-# option); BUDGET (s) bounds the call.
+# option), NEW_XLA_FLAGS the "new" run's XLA_FLAGS alone; BUDGET (s) bounds the call.
 source benchmarks/gpu/env.sh || exit 1
 use_ipopt || exit 1
 bench() {  # NAME DIR ARGS...: bench_solve from DIR (its hzdjax first on the path)
@@ -26,5 +26,5 @@ tree /tmp/ref ab ${REF-hzdjax/solver/ipm.py} || exit 1
 if [ -n "${ALT:-}" ]; then tree /tmp/alt ab/alt $ALT || exit 1; fi
 HZDJAX_CACHE=/tmp/jaxcache-ref bench ref /tmp/ref ${REF_ARGS:-}
 pool=(); [ "${POOL:-0}" = 1 ] && pool=(--ipopt-procs 16 --ipopt-points 16 --ipopt-deadline "${IPD:-150}")
-HZDJAX_CACHE=/tmp/jaxcache-new bench new "$PWD" "${pool[@]}" ${NEW_ARGS:-}
+XLA_FLAGS=${NEW_XLA_FLAGS-${XLA_FLAGS:-}} HZDJAX_CACHE=/tmp/jaxcache-new bench new "$PWD" "${pool[@]}" ${NEW_ARGS:-}
 if [ -n "${ALT:-}" ]; then HZDJAX_CACHE=/tmp/jaxcache-alt bench alt /tmp/alt ${ALT_ARGS:-}; fi

@@ -14,7 +14,9 @@ Notation:
   G = [g, y_b] (size nG = ng + ncb). B_k couples to B_{k+1} only through the link columns
   x_{k+1}[:nlink] (C_k, (nb, nlink)) and to G through theta, the final link and the boundary
   (E_k, (nb, nG)): block tridiagonal plus an arrowhead. Elimination runs k = 0 .. K-1
-  (Schur complements S_k = A_kk - fill, LU with partial pivoting per block), then G. Each
+  (Schur complements S_k = A_kk - fill, LU with partial pivoting per block), then G; or
+  (``factor(..., elimination="two_ended")``, the GPU's default through IpmOptions) from both
+  ends of the chain at once, two stages a batched LU (:func:`_order`). Each
   stage's blocks are assembled inside the elimination from its derivative blocks, so the
   assembled KKT matrix is never stored: only its factor. The factor keeps the pivots' LU and,
   of the couplings, only the fill the elimination adds to E_k's link rows (nlink x nG a
