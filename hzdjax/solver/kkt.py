@@ -458,25 +458,28 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
         carry, negs = jax.lax.scan(pair, carry, jnp.arange(P))
         neg = negs.sum()
     fl, fr, G, (lu_s, piv_s, fill_s) = carry
-    mid = []
-    for j, k in enumerate(middle):  # forward; the last takes the backward chain's fill too
-        last = j == len(middle) - 1
-        # k through a barrier with the loop's result: else XLA builds the middle pivots'
-        # blocks (they need no fill) before the loop, live all through it (2.7 MB a gait)
-        k, G = jax.lax.optimization_barrier((jnp.asarray(k), G))
-        S, C, E = pivot(k, fl, fr if last else None)
+    # the middle stages (one or two) in a loop of their own, one copy of their code: each
+    # takes its left neighbour's fill, the last also the backward chain's (fr, zero for the
+    # others); each solves its couplings [C, E] (the last's C part unused)
+    nm = len(middle)
+    put = _update_along(0)
+
+    def mid_body(carry, inp):
+        fl, G, neg, stacks = carry
+        j, k, last = inp
+        S, C, E = pivot(k, fl, jax.tree.map(lambda a: jnp.where(last, a, 0.0), fr))
         lu, piv = jsl.lu_factor(S)
-        mid.append((lu, piv, fl[1]))
-        neg = neg + count(S)
-        if last:
-            G = G - E.T @ jsl.lu_solve((lu, piv), E)
-        else:
-            X = jsl.lu_solve((lu, piv), jnp.concatenate([C, E], 1))
-            fl = (-C.T @ X[:, :nl], -C.T @ X[:, nl:])
-            G = G - E.T @ X[:, nl:]
+        X = jsl.lu_solve((lu, piv), jnp.concatenate([C, E], 1))
+        stacks = tuple(put(a, x, j) for a, x in zip(stacks, (lu, piv, fl[1]), strict=True))
+        fl = (-C.T @ X[:, :nl], -C.T @ X[:, nl:])
+        return (fl, G - E.T @ X[:, nl:], neg + count(S), stacks), None
+
+    mstacks = (jnp.zeros((nm, nb, nb), dt), jnp.zeros((nm, nb), jnp.int32),
+               jnp.zeros((nm, nl, nG), dt))  # fmt: skip
+    xs = (jnp.arange(nm), jnp.asarray(middle), jnp.arange(nm) == nm - 1)
+    (_, G, neg, (lu_m, piv_m, fill_m)), _ = jax.lax.scan(mid_body, (fl, G, neg, mstacks), xs)
     G_lu, G_piv = jsl.lu_factor(G)
     neg = neg + _negatives(G) if inertia else jnp.asarray(-1)
-    lu_m, piv_m, fill_m = (jnp.stack(a) for a in zip(*mid, strict=True))
     return TwoEndedFactor(lu_s, piv_s, fill_s, lu_m, piv_m, fill_m, fr[1], G_lu, G_piv, neg)
 
 
@@ -571,29 +574,35 @@ def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jn
     if P:
         carry, Rm = jax.lax.scan(fwd, carry, jnp.arange(P))
     ff, fb, rG = carry
-    mids = []
-    for j, k in enumerate(middle):
-        last = j == len(middle) - 1
-        lp, fill = (fac.lu_m[j], fac.piv_m[j]), fac.fill_m[j]
-        C, E = _solve_couplings(nlp, blk, fill, k, fill_r=fac.fill_r if last else None)
-        rk = R[k].at[:nl].add(ff)
-        if last:
-            rk = rk + C @ fb
+    nm = len(middle)
+    upd = _update_along(0)
+
+    def mid_stage(j, k, last):  # a middle stage's factor and couplings, read in place
+        lp = (get(fac.lu_m, j), get(fac.piv_m, j))
+        fr = jnp.where(last, fac.fill_r, 0.0)
+        return lp, _solve_couplings(nlp, blk, get(fac.fill_m, j), k, fill_r=fr)
+
+    def mfwd(carry, inp):
+        ff, rG = carry
+        j, k, last = inp
+        lp, (C, E) = mid_stage(j, k, last)
+        rk = get(R, k).at[:nl].add(ff) + jnp.where(last, C @ fb, 0.0)
         xr = jsl.lu_solve(lp, rk)
-        ff, rG = -C.T @ xr, rG - E.T @ xr
-        mids.append((lp, C, E, rk))
+        return (-C.T @ xr, rG - E.T @ xr), rk
+
+    xs = (jnp.arange(nm), jnp.asarray(middle), jnp.arange(nm) == nm - 1)
+    (ff, rG), Rmid = jax.lax.scan(mfwd, (ff, rG), xs)
     uG = jsl.lu_solve((fac.G_lu, fac.G_piv), rG)
 
+    def mbwd(carry, inp):
+        vf, vb, U = carry
+        j, k, last, rk = inp
+        lp, (C, E) = mid_stage(j, k, last)
+        uk = jsl.lu_solve(lp, rk - E @ uG - jnp.where(last, 0.0, C @ vf))
+        return (uk[:nl], jnp.where(last, C.T @ uk, vb), upd(U, uk, k)), None
+
     U = jnp.zeros((K, nx + ncs), r.dtype)
-    vf = vb = zero
-    for j in reversed(range(len(middle))):
-        lp, C, E, rk = mids[j]
-        last = j == len(middle) - 1
-        uk = jsl.lu_solve(lp, rk - E @ uG - (0.0 if last else C @ vf))
-        U = U.at[middle[j]].set(uk)
-        vf = uk[:nl]
-        if last:
-            vb = C.T @ uk
+    (vf, vb, U), _ = jax.lax.scan(mbwd, (zero, zero, U), (*xs, Rmid), reverse=True)
 
     if P:
 
