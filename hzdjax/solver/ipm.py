@@ -97,8 +97,8 @@ class IpmOptions:
     # to rounding either way.
     lu: str = "lapack"
     # the stage chain's elimination (kkt.factor's elimination): "forward", "two_ended" (from
-    # both ends at once: 6 dependent LUs instead of Digit's 10, ~12 % off a GPU solve, 8 MB a
-    # gait more; benchmarks/README.md) or "auto": "two_ended" on a GPU, "forward" on a CPU
+    # both ends at once: 6 dependent LUs instead of Digit's 10, ~10 % off a GPU solve, ~9 MB
+    # a gait more; benchmarks/README.md) or "auto": "two_ended" on a GPU, "forward" on a CPU
     # (where jaxlib 0.10.2's runtime hung on the two-ended Digit program, as on the inertia
     # variant's batches: see solve_states). The same solutions to rounding.
     elimination: str = "auto"
