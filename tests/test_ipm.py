@@ -469,32 +469,31 @@ def test_blocked_lu_same_solutions(prob, batch, ipm_solutions):
     """The solver with the blocked LU and block substitution of the stage pivots
     (IpmOptions.lu = "blocked", the GPU's option; here through Pallas's interpreter): the
     same statuses, iterations and solutions as with LAPACK's (the fixture's)."""
+    _same_as_fixture(prob, batch, ipm_solutions, lu="blocked")
+
+
+def _same_as_fixture(prob, batch, ipm_solutions, obj_rtol=None, **changes):
+    """The fixture's batch solved again with its options changed by ``changes``: the same
+    statuses, iterations and solutions (and objectives within ``obj_rtol``)."""
     import dataclasses
 
     solver, sols = ipm_solutions
-    o = dataclasses.replace(solver.options, lu="blocked")
-    blocked = IpmSolver(prob.nlp, batch[1][0], o).solve_batch(*batch)
-    for ours, ref in zip(blocked, sols, strict=True):
+    o = dataclasses.replace(solver.options, **changes)
+    again = IpmSolver(prob.nlp, batch[1][0], o).solve_batch(*batch)
+    for ours, ref in zip(again, sols, strict=True):
         assert ours.status == ref.status and ours.iterations == ref.iterations
         if ref.status == Status.CONVERGED:
             np.testing.assert_allclose(ours.z, ref.z, rtol=0, atol=1e-8 * np.abs(ref.z).max())
+            if obj_rtol is not None:
+                assert abs(ours.objective - ref.objective) <= obj_rtol * abs(ref.objective)
 
 
 def test_two_ended_elimination_same_solutions(prob, batch, ipm_solutions):
     """The solver with the stage chain eliminated from both ends (IpmOptions.elimination =
     "two_ended", the GPU's default; "auto" is "forward" on this CPU): the same statuses,
     iterations and solutions as the forward elimination's (the fixture's)."""
-    import dataclasses
-
-    solver, sols = ipm_solutions
-    assert solver.options.stage_elimination() == "forward"  # the fixture's, on a CPU
-    o = dataclasses.replace(solver.options, elimination="two_ended")
-    two = IpmSolver(prob.nlp, batch[1][0], o).solve_batch(*batch)
-    for ours, ref in zip(two, sols, strict=True):
-        assert ours.status == ref.status and ours.iterations == ref.iterations
-        if ref.status == Status.CONVERGED:
-            np.testing.assert_allclose(ours.z, ref.z, rtol=0, atol=1e-8 * np.abs(ref.z).max())
-            assert abs(ours.objective - ref.objective) <= 1e-9 * abs(ref.objective)
+    assert ipm_solutions[0].options.stage_elimination() == "forward"  # the fixture's, on a CPU
+    _same_as_fixture(prob, batch, ipm_solutions, obj_rtol=1e-9, elimination="two_ended")
 
 
 def test_elimination_option_errors():

@@ -506,12 +506,25 @@ def solve(nlp: StageNLP, blk: StageBlocks, fac: Factor | TwoEndedFactor, r: jnp.
     return _solve_forward(nlp, blk, fac, r)
 
 
-def _solve_forward(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray):
-    K, nx, ncs, nl = nlp.K, nlp.nx, nlp.ncs, nlp.nlink
-    n = nlp.n
+def _split_rhs(nlp: StageNLP, r: jnp.ndarray):
+    """A flat right-hand side [r_z, r_y] -> the stages' (K, nb) rows and the final block's."""
+    K, nx, ncs, n = nlp.K, nlp.nx, nlp.ncs, nlp.n
     rz, ry = r[:n], r[n:]
     R = jnp.concatenate([rz[: K * nx].reshape(K, nx), ry[: K * ncs].reshape(K, ncs)], 1)
-    rG = jnp.concatenate([rz[K * nx :], ry[K * ncs :]])
+    return R, jnp.concatenate([rz[K * nx :], ry[K * ncs :]])
+
+
+def _join_solution(nlp: StageNLP, U: jnp.ndarray, uG: jnp.ndarray) -> jnp.ndarray:
+    """The stages' (K, nb) and the final block's solution -> flat [dz, dy]."""
+    nx = nlp.nx
+    dz = jnp.concatenate([U[:, :nx].reshape(-1), uG[: nlp.ng]])
+    dy = jnp.concatenate([U[:, nx:].reshape(-1), uG[nlp.ng :]])
+    return jnp.concatenate([dz, dy])
+
+
+def _solve_forward(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray):
+    K, nl = nlp.K, nlp.nlink
+    R, rG = _split_rhs(nlp, r)
 
     def stage(k):  # the factor's stage k, read in place (see factor)
         lu, piv, fill = (_index_along(0)(a, k) for a in fac[:3])
@@ -536,17 +549,12 @@ def _solve_forward(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray)
         return uk[:nl], uk
 
     _, U = jax.lax.scan(bwd, jnp.zeros(nl, r.dtype), (Rm, ks), reverse=True)
-    dz = jnp.concatenate([U[:, :nx].reshape(-1), uG[: nlp.ng]])
-    dy = jnp.concatenate([U[:, nx:].reshape(-1), uG[nlp.ng :]])
-    return jnp.concatenate([dz, dy])
+    return _join_solution(nlp, U, uG)
 
 
 def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jnp.ndarray):
     K, nx, ncs, nl = nlp.K, nlp.nx, nlp.ncs, nlp.nlink
-    n = nlp.n
-    rz, ry = r[:n], r[n:]
-    R = jnp.concatenate([rz[: K * nx].reshape(K, nx), ry[: K * ncs].reshape(K, ncs)], 1)
-    rG = jnp.concatenate([rz[K * nx :], ry[K * ncs :]])
+    R, rG = _split_rhs(nlp, r)
     P, middle = _order(K)
     get = _index_along(0)
 
@@ -617,9 +625,7 @@ def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jn
             return (u[0, :nl], Cb.T @ u[1], U), None
 
         (_, _, U), _ = jax.lax.scan(bwd, (vf, vb, U), (Rm, jnp.arange(P)), reverse=True)
-    dz = jnp.concatenate([U[:, :nx].reshape(-1), uG[: nlp.ng]])
-    dy = jnp.concatenate([U[:, nx:].reshape(-1), uG[nlp.ng :]])
-    return jnp.concatenate([dz, dy])
+    return _join_solution(nlp, U, uG)
 
 
 def matvec(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, u: jnp.ndarray) -> jnp.ndarray:
