@@ -134,6 +134,7 @@ BAD = {
     "unknown_warm_start": (_cfg(warm_start="magic"), "warm_start.mode"),
     "bad_seed": (_cfg(warm_start={"mode": "continuation", "seed": [5, 0]}), "warm_start.seed"),
     "stream_not_bool": (_cfg(solver__stream="yes"), "solver.stream"),
+    "unknown_elimination": (_cfg(solver__elimination="backward"), "solver.elimination"),
     "stream_continuation": (_cfg(solver__stream=True, warm_start="continuation"), "solver.stream"),
     "step_width_planar": (_cfg(grid__step_width={"values": [0.1, 0.2]}), "grid.step_width"),
     "foot_gap_planar": (_cfg(limits__foot_gap=0.1), "limits.foot_gap"),

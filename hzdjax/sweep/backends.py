@@ -32,6 +32,7 @@ class SolveOptions:
     devices: object = None  # jax: None (one device), "all", N: the chunk split over devices
     polish: bool = True  # jax: IpmOptions.polish
     inertia: str = "curvature"  # jax: IpmOptions.inertia
+    elimination: str = "auto"  # jax: IpmOptions.elimination
 
 
 def check_backend(backend: str, source=None) -> None:
@@ -120,11 +121,17 @@ def _jax_solver(problem, p_example, o: SolveOptions):
 
     return _cached(
         problem,
-        ("jax", o.tol, o.max_iter, o.devices, o.polish, o.inertia),
+        ("jax", o.tol, o.max_iter, o.devices, o.polish, o.inertia, o.elimination),
         lambda: IpmSolver(
             problem.nlp,
             jnp.asarray(p_example),
-            IpmOptions(tol=o.tol, max_iter=o.max_iter, polish=o.polish, inertia=o.inertia),
+            IpmOptions(
+                tol=o.tol,
+                max_iter=o.max_iter,
+                polish=o.polish,
+                inertia=o.inertia,
+                elimination=o.elimination,
+            ),
             devices=o.devices,
         ),
     )

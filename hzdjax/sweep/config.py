@@ -144,6 +144,10 @@ class Solver(_Model):
     # jax: the Newton matrix's test, "curvature" (inertia-free) or "inertia" (IPOPT's: the
     # KKT matrix's negative eigenvalues counted; dearer, closer to IPOPT's path)
     inertia: Literal["curvature", "inertia"] = "curvature"
+    # jax: the KKT system's stage chain eliminated "forward" or from both ends at once
+    # ("two_ended": ~10 % off a GPU iteration, a longer compile); "auto": two_ended on a GPU,
+    # forward on a CPU (IpmOptions.elimination)
+    elimination: Literal["auto", "forward", "two_ended"] = "auto"
     # jax: one batch of `chunk` slots kept full across the chunks, each slot taking the next
     # point as its own stops (IpmSolver.solve_stream), instead of chunk after chunk (each as
     # long as its slowest point); checkpoints still per chunk; generic warm starts only.

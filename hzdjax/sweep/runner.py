@@ -490,6 +490,7 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
         devices=n_dev if n_dev > 1 else None,
         polish=s.cfg.solver.polish,
         inertia=s.cfg.solver.inertia,
+        elimination=s.cfg.solver.elimination,
     )
     waits = n_proc > 1 and (rank == 0 or s.cfg.warm_start.mode == "continuation")
     # solver.stream: the chunks to solve go through one batch of slots together (below)
