@@ -301,15 +301,6 @@ def _order(K: int):
     return P, list(range(P, K - P))
 
 
-PAIR_GROUPS = 1  # column groups of the pair steps' coupling solves (see factor)
-
-
-def _column_groups(n: int, groups: int) -> list[slice]:
-    """``groups`` contiguous slices covering range(n), sizes within one of each other."""
-    edges = [round(n * g / groups) for g in range(groups + 1)]
-    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
-
-
 def factor(
     nlp: StageNLP,
     blk: StageBlocks,
@@ -343,12 +334,19 @@ def factor(
     return _factor_forward(nlp, blk, dz_diag, dy_diag, inertia, lu == "blocked")
 
 
+def _diagonals(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag):
+    """The stages' (K, nx) primal and (K, ncs) dual diagonals, and the final block G0 with
+    its own (:func:`factor`)."""
+    K, nx, ncs = nlp.K, nlp.nx, nlp.ncs
+    dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
+    dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
+    return dxd, dyd, _final_block(nlp, blk, dgd, dbd)
+
+
 def _factor_forward(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia, blocked):
     """:func:`factor` from the first stage to the last (``blocked``: the blocked LU)."""
     K, nx, nl, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ncs
-    dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
-    dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
-    G0 = _final_block(nlp, blk, dgd, dbd)
+    dxd, dyd, G0 = _diagonals(nlp, blk, dz_diag, dy_diag)
     nG = G0.shape[0]
 
     put = _update_along(0)
@@ -395,9 +393,7 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
     (rows l: the link columns through which B_{j-1} couples to B_j), of rank nlink: only the
     nlink x nlink and nlink x nG factors are carried and stored, and applied through C_{j-1}."""
     K, nx, nl, ncs = nlp.K, nlp.nx, nlp.nlink, nlp.ncs
-    dxd, dgd = dz_diag[: K * nx].reshape(K, nx), dz_diag[K * nx :]
-    dyd, dbd = dy_diag[: K * ncs].reshape(K, ncs), dy_diag[K * ncs :]
-    G0 = _final_block(nlp, blk, dgd, dbd)
+    dxd, dyd, G0 = _diagonals(nlp, blk, dz_diag, dy_diag)
     nG = G0.shape[0]
     dt, nb = G0.dtype, nx + ncs
     P, middle = _order(K)
@@ -427,20 +423,14 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
         lu, piv = jsl.lu_factor(jnp.stack([Sf, Sb]))  # one batched LU for both chains
         R = jnp.stack([Cf, eye_l])  # the coupling to the next stage in each chain's order
         E = jnp.stack([Ef, Eb])
-        # S^-1 [R, E] in column groups, one after the other (a barrier between): the two
-        # stages' solves at once would double the loop's largest temporaries
-        FA, FE, dG = None, [], []
-        for c, cols in enumerate(_column_groups(nG, PAIR_GROUPS)):
-            rhs = E[..., cols]
-            if c == 0:
-                rhs = jnp.concatenate([R, rhs], 2)
-            X = jsl.lu_solve((lu, piv), rhs)
-            if c == 0:
-                FA, X = -jnp.einsum("pbi,pbj->pij", R, X[..., :nl]), X[..., nl:]
-            FE.append(-jnp.einsum("pbi,pbj->pij", R, X))
-            dG.append(jnp.einsum("pbi,pbj->ij", E, X))
-            FE, dG, lu, E = jax.lax.optimization_barrier((FE, dG, lu, E))
-        FE, G = jnp.concatenate(FE, 2), G - jnp.concatenate(dG, 1)
+        # S^-1 [R, E], then a barrier on the products (with it and the middle stages' barrier
+        # of then removed, the CPU's analysis of the step program gave 58.8 against 57.4 MB
+        # a gait of temporaries, 2026-12-25)
+        X = jsl.lu_solve((lu, piv), jnp.concatenate([R, E], 2))
+        FA, XE = -jnp.einsum("pbi,pbj->pij", R, X[..., :nl]), X[..., nl:]
+        FE, dG = -jnp.einsum("pbi,pbj->pij", R, XE), jnp.einsum("pbi,pbj->ij", E, XE)
+        FE, dG, lu, E = jax.lax.optimization_barrier((FE, dG, lu, E))
+        G = G - dG
         stored = (_pinned(lu), piv, jnp.stack([fl[1], fr[1]]))  # both stages in one slab: in place
         stacks = tuple(_pinned(put2(a, x, i)) for a, x in zip(stacks, stored, strict=True))
         carry = ((FA[0], FE[0]), (FA[1], FE[1]), G, stacks)
@@ -621,7 +611,7 @@ def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jn
             lp, (Cf, Ef), (Cb, Eb) = pair(i)
             b = jnp.stack([rm[0] - Cf @ vf - Ef @ uG, rm[1].at[:nl].add(-vb) - Eb @ uG])
             u = lu_solve2(lp, b)
-            U = _update_along(0)(_update_along(0)(U, u[0], kf), u[1], kb)
+            U = upd(upd(U, u[0], kf), u[1], kb)
             return (u[0, :nl], Cb.T @ u[1], U), None
 
         (_, _, U), _ = jax.lax.scan(bwd, (vf, vb, U), (Rm, jnp.arange(P)), reverse=True)
