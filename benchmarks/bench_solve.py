@@ -3,7 +3,7 @@ optionally against IPOPT on the same NLPs in a pool of CPU processes.
 
     python benchmarks/bench_solve.py [--robot digit] [--steps 0.15 0.45 11]
         [--speeds 0.3 1.0 11] [--intervals 10] [--chunk 121] [--max-iter 500]
-        [--hessian-chunk 24] [--inertia curvature|inertia] [--ipopt-procs 16]
+        [--hessian-chunk 24] [--inertia curvature|inertia] [--tail T] [--ipopt-procs 16]
         [--ipopt-points 16] [--ipopt-deadline S]
         [--ipopt-from-ours] [--progress K] [--compile-only] [--one-program]
         [--ipopt-only [--ipopt-resume] | --ipopt-ref REF.json]
@@ -286,6 +286,9 @@ def main(argv=None) -> int:
                     help="our solver's Newton-matrix test (IpmOptions.inertia)")  # fmt: skip
     ap.add_argument("--lu", choices=kkt.LU_METHODS, default="lapack",
                     help="the stage pivots' LU (IpmOptions.lu)")  # fmt: skip
+    ap.add_argument("--tail", type=int, default=None, metavar="T",
+                    help="the tail compaction's batch (IpmSolver's tail: 0 off; default: "
+                    "IpmSolver.tail_size's)")  # fmt: skip
     ap.add_argument("--elimination", choices=("auto", *kkt.ELIMINATIONS), default="auto",
                     help="the stage chain's elimination (IpmOptions.elimination; auto: "
                          "two_ended on a GPU, forward on a CPU)")  # fmt: skip
@@ -422,6 +425,7 @@ def main(argv=None) -> int:
         P[0],
         opts,
         split=False if args.one_program else None,
+        tail=args.tail,
         compiler_options=xla_options,
     )
     # the solver's programs for the chunk, lowered then compiled ahead of time (split: the
