@@ -156,6 +156,17 @@ def test_solver_compiler_options_checked(prob, batch):
         IpmSolver(prob.nlp, batch[1][0], compiler_options=[("xla_gpu_autotune_level", 0)])
 
 
+def test_tail_size_default(prob, batch, monkeypatch):
+    """The default tail batch: none on a CPU or below 32 points; on an accelerator the
+    power of two nearest B / 4 (121 -> 32, 666 -> 128); ``tail`` overrides it."""
+    solver = IpmSolver(prob.nlp, batch[1][0])
+    assert solver.tail_size(121) == 0  # this CPU
+    monkeypatch.setattr(ipm.jax, "default_backend", lambda: "gpu")
+    assert [solver.tail_size(B) for B in (31, 32, 64, 121, 666)] == [0, 8, 16, 32, 128]
+    assert IpmSolver(prob.nlp, batch[1][0], tail=16).tail_size(121) == 16
+    assert IpmSolver(prob.nlp, batch[1][0], tail=0).tail_size(121) == 0
+
+
 # in the default run (~70 s of compilation): the compaction's movers are compiled in the
 # tail's thread (IpmSolver._tail_programs), which nothing else on a CPU exercises
 def test_tail_compaction_same_iterates(prob, batch, ipm_solutions, monkeypatch):

@@ -921,14 +921,15 @@ class IpmSolver:
     def tail_size(self, B: int) -> int:
         """The tail batch for chunks of ``B`` (0: no compaction): ``tail`` if set (and
         smaller than B), else on an accelerator with one device and B >= 32 the power of
-        two at or above B / 8."""
+        two nearest B / 4 (in log2): 32 for Digit's grid of 121, the fastest of 16 / 32 / 64
+        on an H200 (2026-12-25, benchmarks/README.md), 128 for the library's 666 slots."""
         if not self.split or self.n_devices > 1:
             return 0
         if self.tail is not None:
             return self.tail if 0 < self.tail < B else 0
         if jax.default_backend() == "cpu" or B < 32:
             return 0
-        return 1 << int(np.ceil(np.log2(B / 8)))
+        return 1 << int(np.round(np.log2(B / 4)))
 
     def _tail_starter(self, o: IpmOptions, Z0, P):
         """(T, a callable that starts the tail batch's programs and returns their future,
