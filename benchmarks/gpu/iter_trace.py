@@ -4,7 +4,10 @@ each program timed alone (pre parts and step, blocked after each) and a few iter
 under jax's profiler (the Python tracer off). The device's kernel events are summed by
 program, by kernel and by HLO instruction, and each instruction is named by the JAX
 operation and source line XLA's compiled text gives it (its metadata), summed by source
-line too: the table says which lines of hzdjax the card spends its time on.
+line too: the table says which lines of hzdjax the card spends its time on. Kernels that XLA
+ran inside CUDA graphs (command buffers) are matched to their fusions by name; cuBLAS's and
+cuSOLVER's kernels there stay unattributed ("?"): ``XLA_FLAGS=--xla_gpu_enable_command_buffer=``
+runs every kernel on its own (slower, but each with its instruction).
 
     python benchmarks/gpu/iter_trace.py --warm 8 --iters 3 --out F.json [--elimination E]
       [--hessian-chunk 24] [--top 40]
@@ -99,6 +102,15 @@ def module_text(compiled) -> str:
         return compiled.as_text()
 
 
+def _instruction_of_kernel(kernel: str, src: dict) -> str | None:
+    """The instruction of ``src`` (:func:`instruction_sources`) a kernel was generated
+    from, by name (XLA names a fusion's kernel after it, "fusion.12" -> "fusion_12")."""
+    if kernel in src:
+        return kernel
+    base, _, num = kernel.rpartition("_")
+    return f"{base}.{num}" if num.isdigit() and f"{base}.{num}" in src else None
+
+
 def device_events(log: str):
     """(name, microseconds, args) of every complete event on a device's lanes of the
     profile under ``log`` (processes whose name says GPU or TPU, not the host's)."""
@@ -188,6 +200,10 @@ def main() -> None:
             ms = us / 1e3 / a.iters
             total += ms
             hop = str(args.get("hlo_op", name))
+            if hop not in src or hop.startswith("command_buffer"):
+                # a kernel of a CUDA graph (XLA's command buffers) carries the graph's name
+                # as its instruction: its fusion's own name is the kernel's, "." for "_N"
+                hop = _instruction_of_kernel(name, src) or hop
             by_kernel[name[:90]] += ms
             by_module[prog] += ms
             key = (prog, hop)

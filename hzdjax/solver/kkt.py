@@ -31,7 +31,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 from jax.experimental.layout import Layout, with_layout_constraint
 
@@ -46,10 +45,10 @@ ELIMINATIONS = ("forward", "two_ended")
 
 class Factor(NamedTuple):
     lu: jnp.ndarray  # (K, nb, nb) LU of the Schur pivots S_k
-    piv: jnp.ndarray  # (K, nb)
+    perm: jnp.ndarray  # (K, nb) their row permutations (_lu)
     fill: jnp.ndarray  # (K, nlink, nG) the fill of earlier eliminations in E_k's link rows
     G_lu: jnp.ndarray  # (nG, nG) LU of the final Schur complement
-    G_piv: jnp.ndarray
+    G_perm: jnp.ndarray
     neg: jnp.ndarray  # () the KKT matrix's negative eigenvalues (-1: not counted)
 
 
@@ -60,15 +59,15 @@ class TwoEndedFactor(NamedTuple):
     # at 2i + 1: stage K - 1 - i), then the middle stages' (written after the pair loop:
     # apart, else XLA copies the whole stack to write them into it)
     lu: jnp.ndarray  # (2P, nb, nb) LU of the Schur pivots S_k
-    piv: jnp.ndarray  # (2P, nb)
+    perm: jnp.ndarray  # (2P, nb) their row permutations (_lu)
     fill: jnp.ndarray  # (2P, nlink, nG) the fill of E_k: from its left neighbour (added to
     # its link rows) or, in the backward chain, its right one (times C_k) (see factor)
     lu_m: jnp.ndarray  # (K - 2P, nb, nb) the middle stages'
-    piv_m: jnp.ndarray
+    perm_m: jnp.ndarray
     fill_m: jnp.ndarray  # (K - 2P, nlink, nG) from the left neighbour
     fill_r: jnp.ndarray  # (nlink, nG) the backward chain's fill of the last middle stage
     G_lu: jnp.ndarray  # (nG, nG) LU of the final Schur complement
-    G_piv: jnp.ndarray
+    G_perm: jnp.ndarray
     neg: jnp.ndarray  # () the KKT matrix's negative eigenvalues (-1: not counted)
 
 
@@ -223,6 +222,32 @@ def _stage(blk: StageBlocks, k):
     return _StageH(blk, k), _pinned(_index_along(0)(blk.Jc, k))
 
 
+def _lu(S):
+    """LU with partial pivoting of S (batched over its leading axes): (LU, perm), the row
+    permutation made once here (jax.scipy's ``lu_solve`` makes it from the pivots at every
+    call: ~40 kernels an iteration on a GPU, 6.2 of 285 ms, H200 2026-12-25)."""
+    LU, _, perm = jax.lax.linalg.lu(S)
+    return LU, perm
+
+
+def _lu_solve_one(LU, perm, x):
+    x = x[perm, :]
+    x = jax.lax.linalg.triangular_solve(LU, x, left_side=True, lower=True, unit_diagonal=True)
+    return jax.lax.linalg.triangular_solve(LU, x, left_side=True, lower=False)
+
+
+@jax.jit  # as jax.scipy's: its trace is made once per shape, not at every call site
+def _lu_solve(LU, perm, b):
+    """S^-1 b from :func:`_lu`'s factor: jax.scipy's ``lu_solve`` with the permutation
+    given (the same operations); b a vector or columns, with LU's leading axes."""
+    vec = LU.ndim == b.ndim + 1
+    f = _lu_solve_one
+    for _ in range(LU.ndim - 2):
+        f = jax.vmap(f)
+    x = f(LU, perm, b[..., None] if vec else b)
+    return x[..., 0] if vec else x
+
+
 def _pinned(x):
     """x in row-major layout: the pivots' LU (LAPACK / cuSOLVER getrf) takes its operand in
     column-major layout, and XLA's GPU layout assignment carried that back through the
@@ -362,11 +387,12 @@ def _factor_forward(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia, 
         if blocked:  # the LU and the coupling solve (nlink + nG columns)
             LU, piv = blocked_lu.lu_factor(S)
             X = blocked_lu.lu_solve(LU, piv, CE)
+            perm = jax.lax.linalg.lu_pivots_to_permutation(piv, piv.shape[-1])
         else:
-            LU, piv = jsl.lu_factor(S)
-            X = jsl.lu_solve((LU, piv), CE)
+            LU, perm = _lu(S)
+            X = _lu_solve(LU, perm, CE)
         XC, XE = X[:, :nl], X[:, nl:]
-        stacks = tuple(put(a, x, k) for a, x in zip(stacks, (LU, piv, fill_E), strict=True))
+        stacks = tuple(put(a, x, k) for a, x in zip(stacks, (LU, perm, fill_E), strict=True))
         # the next pivot's link block and coupling; the final block
         carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE, stacks)
         return carry, _negatives(S) if inertia else jnp.asarray(0)
@@ -379,10 +405,10 @@ def _factor_forward(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia, 
               jnp.zeros((K, nl, nG), dt))  # fmt: skip
     init = (jnp.zeros((nl, nl), dt), jnp.zeros((nl, nG), dt), G0, stacks)
     xs = (dxd, dyd, jnp.arange(K))
-    (_, _, G, (lu, piv, fill)), neg = jax.lax.scan(body, init, xs)
-    G_lu, G_piv = jsl.lu_factor(G)
+    (_, _, G, (lu, perm, fill)), neg = jax.lax.scan(body, init, xs)
+    G_lu, G_perm = _lu(G)
     neg = neg.sum() + _negatives(G) if inertia else jnp.asarray(-1)
-    return Factor(lu, piv, fill, G_lu, G_piv, neg)
+    return Factor(lu, perm, fill, G_lu, G_perm, neg)
 
 
 def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia):
@@ -420,18 +446,18 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
         kf, kb = i, K - 1 - i
         Sf, Cf, Ef = pivot(kf, fl, None)
         Sb, _, Eb = pivot(kb, None, fr)
-        lu, piv = jsl.lu_factor(jnp.stack([Sf, Sb]))  # one batched LU for both chains
+        lu, perm = _lu(jnp.stack([Sf, Sb]))  # one batched LU for both chains
         R = jnp.stack([Cf, eye_l])  # the coupling to the next stage in each chain's order
         E = jnp.stack([Ef, Eb])
         # S^-1 [R, E], then a barrier on the products (with it and the middle stages' barrier
         # of then removed, the CPU's analysis of the step program gave 58.8 against 57.4 MB
         # a gait of temporaries, 2026-12-25)
-        X = jsl.lu_solve((lu, piv), jnp.concatenate([R, E], 2))
+        X = _lu_solve(lu, perm, jnp.concatenate([R, E], 2))
         FA, XE = -jnp.einsum("pbi,pbj->pij", R, X[..., :nl]), X[..., nl:]
         FE, dG = -jnp.einsum("pbi,pbj->pij", R, XE), jnp.einsum("pbi,pbj->ij", E, XE)
         FE, dG, lu, E = jax.lax.optimization_barrier((FE, dG, lu, E))
         G = G - dG
-        stored = (_pinned(lu), piv, jnp.stack([fl[1], fr[1]]))  # both stages in one slab: in place
+        stored = (_pinned(lu), perm, jnp.stack([fl[1], fr[1]]))  # both stages in one slab: in place
         stacks = tuple(_pinned(put2(a, x, i)) for a, x in zip(stacks, stored, strict=True))
         carry = ((FA[0], FE[0]), (FA[1], FE[1]), G, stacks)
         return carry, count(Sf) + count(Sb)
@@ -447,7 +473,7 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
     if P:
         carry, negs = jax.lax.scan(pair, carry, jnp.arange(P))
         neg = negs.sum()
-    fl, fr, G, (lu_s, piv_s, fill_s) = carry
+    fl, fr, G, (lu_s, perm_s, fill_s) = carry
     # the middle stages (one or two) in a loop of their own, one copy of their code: each
     # takes its left neighbour's fill, the last also the backward chain's (fr, zero for the
     # others); each solves its couplings [C, E] (the last's C part unused)
@@ -458,19 +484,19 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
         fl, G, neg, stacks = carry
         j, k, last = inp
         S, C, E = pivot(k, fl, jax.tree.map(lambda a: jnp.where(last, a, 0.0), fr))
-        lu, piv = jsl.lu_factor(S)
-        X = jsl.lu_solve((lu, piv), jnp.concatenate([C, E], 1))
-        stacks = tuple(put(a, x, j) for a, x in zip(stacks, (lu, piv, fl[1]), strict=True))
+        lu, perm = _lu(S)
+        X = _lu_solve(lu, perm, jnp.concatenate([C, E], 1))
+        stacks = tuple(put(a, x, j) for a, x in zip(stacks, (lu, perm, fl[1]), strict=True))
         fl = (-C.T @ X[:, :nl], -C.T @ X[:, nl:])
         return (fl, G - E.T @ X[:, nl:], neg + count(S), stacks), None
 
     mstacks = (jnp.zeros((nm, nb, nb), dt), jnp.zeros((nm, nb), jnp.int32),
                jnp.zeros((nm, nl, nG), dt))  # fmt: skip
     xs = (jnp.arange(nm), jnp.asarray(middle), jnp.arange(nm) == nm - 1)
-    (_, G, neg, (lu_m, piv_m, fill_m)), _ = jax.lax.scan(mid_body, (fl, G, neg, mstacks), xs)
-    G_lu, G_piv = jsl.lu_factor(G)
+    (_, G, neg, (lu_m, perm_m, fill_m)), _ = jax.lax.scan(mid_body, (fl, G, neg, mstacks), xs)
+    G_lu, G_perm = _lu(G)
     neg = neg + _negatives(G) if inertia else jnp.asarray(-1)
-    return TwoEndedFactor(lu_s, piv_s, fill_s, lu_m, piv_m, fill_m, fr[1], G_lu, G_piv, neg)
+    return TwoEndedFactor(lu_s, perm_s, fill_s, lu_m, perm_m, fill_m, fr[1], G_lu, G_perm, neg)
 
 
 def _negatives(S: jnp.ndarray) -> jnp.ndarray:
@@ -517,25 +543,25 @@ def _solve_forward(nlp: StageNLP, blk: StageBlocks, fac: Factor, r: jnp.ndarray)
     R, rG = _split_rhs(nlp, r)
 
     def stage(k):  # the factor's stage k, read in place (see factor)
-        lu, piv, fill = (_index_along(0)(a, k) for a in fac[:3])
-        return (lu, piv), _solve_couplings(nlp, blk, fill, k)
+        lu, perm, fill = (_index_along(0)(a, k) for a in fac[:3])
+        return (lu, perm), _solve_couplings(nlp, blk, fill, k)
 
     def fwd(carry, inp):
         fill_r, rG = carry
         rk, k = inp
         lp, (C, E) = stage(k)
         rk = rk.at[:nl].add(fill_r)
-        xr = jsl.lu_solve(lp, rk)
+        xr = _lu_solve(*lp, rk)
         return (-C.T @ xr, rG - E.T @ xr), rk
 
     ks = jnp.arange(K)
     (_, rG), Rm = jax.lax.scan(fwd, (jnp.zeros(nl, r.dtype), rG), (R, ks))
-    uG = jsl.lu_solve((fac.G_lu, fac.G_piv), rG)
+    uG = _lu_solve(fac.G_lu, fac.G_perm, rG)
 
     def bwd(u_next_link, inp):
         rk, k = inp
         lp, (C, E) = stage(k)
-        uk = jsl.lu_solve(lp, rk - C @ u_next_link - E @ uG)
+        uk = _lu_solve(*lp, rk - C @ u_next_link - E @ uG)
         return uk[:nl], uk
 
     _, U = jax.lax.scan(bwd, jnp.zeros(nl, r.dtype), (Rm, ks), reverse=True)
@@ -549,13 +575,13 @@ def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jn
     get = _index_along(0)
 
     def pair(i):  # pair step i's factor (both stages) and couplings, read in place
-        lu, piv, fill = (_pinned(_along(_pair_index_op, 0)(a, i)) for a in fac[:3])
+        lu, perm, fill = (_pinned(_along(_pair_index_op, 0)(a, i)) for a in fac[:3])
         f = _solve_couplings(nlp, blk, fill[0], i)
         b = _solve_couplings(nlp, blk, fill[1], K - 1 - i, back=True)
-        return (lu, piv), f, b
+        return (lu, perm), f, b
 
     def lu_solve2(lp, b):  # both chains' stages in one batched solve
-        return jsl.lu_solve(lp, b[..., None])[..., 0]
+        return _lu_solve(*lp, b[..., None])[..., 0]
 
     def fwd(carry, i):
         ff, fb, rG = carry
@@ -576,7 +602,7 @@ def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jn
     upd = _update_along(0)
 
     def mid_stage(j, k, last):  # a middle stage's factor and couplings, read in place
-        lp = (get(fac.lu_m, j), get(fac.piv_m, j))
+        lp = (get(fac.lu_m, j), get(fac.perm_m, j))
         fr = jnp.where(last, fac.fill_r, 0.0)
         return lp, _solve_couplings(nlp, blk, get(fac.fill_m, j), k, fill_r=fr)
 
@@ -585,18 +611,18 @@ def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jn
         j, k, last = inp
         lp, (C, E) = mid_stage(j, k, last)
         rk = get(R, k).at[:nl].add(ff) + jnp.where(last, C @ fb, 0.0)
-        xr = jsl.lu_solve(lp, rk)
+        xr = _lu_solve(*lp, rk)
         return (-C.T @ xr, rG - E.T @ xr), rk
 
     xs = (jnp.arange(nm), jnp.asarray(middle), jnp.arange(nm) == nm - 1)
     (ff, rG), Rmid = jax.lax.scan(mfwd, (ff, rG), xs)
-    uG = jsl.lu_solve((fac.G_lu, fac.G_piv), rG)
+    uG = _lu_solve(fac.G_lu, fac.G_perm, rG)
 
     def mbwd(carry, inp):
         vf, vb, U = carry
         j, k, last, rk = inp
         lp, (C, E) = mid_stage(j, k, last)
-        uk = jsl.lu_solve(lp, rk - E @ uG - jnp.where(last, 0.0, C @ vf))
+        uk = _lu_solve(*lp, rk - E @ uG - jnp.where(last, 0.0, C @ vf))
         return (uk[:nl], jnp.where(last, C.T @ uk, vb), upd(U, uk, k)), None
 
     U = jnp.zeros((K, nx + ncs), r.dtype)
