@@ -90,7 +90,7 @@ class IpmOptions:
     # curvature along the step's tangential component) or "inertia" (IPOPT's: exactly m
     # negative eigenvalues, counted by kkt.factor; dearer, the Schur pivots' eigenvalues)
     inertia: str = "curvature"
-    # the stage pivots' LU: "lapack" (jax.scipy.linalg.lu_factor: LAPACK on a CPU, cuBLAS's
+    # the stage pivots' LU: "lapack" (jax.lax.linalg.lu: LAPACK on a CPU, cuBLAS's
     # batched getrf on a GPU) or "blocked" (hzdjax.solver.lu: panels by a Pallas kernel,
     # updates by matrix products; for a GPU, not the default: its batch-16 tail programs
     # compiled for minutes on an H200, benchmarks/README.md). The same pivots and factors

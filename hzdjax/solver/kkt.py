@@ -343,7 +343,7 @@ def factor(
     additivity), by their eigenvalues: what IPOPT's inertia correction reads off MUMPS's
     LDL^T; the KKT matrix has the right inertia when ``neg`` is m (each block's count on a
     congruent, equilibrated copy: :func:`_negatives`). ``lu``: the pivots' LU and coupling
-    solve, "lapack" (``jax.scipy.linalg``'s) or "blocked" (:mod:`hzdjax.solver.lu`'s, for a
+    solve, "lapack" (``jax.lax.linalg``'s) or "blocked" (:mod:`hzdjax.solver.lu`'s, for a
     GPU): the same factor and solutions to rounding. ``elimination``: "forward" (stage 0 to
     K - 1, then the final block) or "two_ended" (from both ends of the chain at once,
     :func:`_order`; "lapack" only); the same solutions to rounding. :func:`solve` reads
