@@ -56,6 +56,23 @@ def grid(args, prob):
     return pts, np.stack([np.asarray(prob.targets(a, b)) for a, b in pts])
 
 
+def grid_arguments(ap) -> None:
+    """The Digit grid's arguments of the GPU scripts beside bench_solve (gpu/iter_trace.py,
+    gpu/tail_ab.py): --steps, --speeds, --hessian-chunk, as bench_solve's."""
+    ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
+    ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
+    ap.add_argument("--hessian-chunk", type=int, default=HESSIAN_CHUNK)
+
+
+def grid_problem(args):
+    """(the Digit gait problem, N = 10, args.hessian_chunk; the grid's targets P) of
+    :func:`grid_arguments`' arguments, float64 on."""
+    jax.config.update("jax_enable_x64", True)
+    prob = GaitProblem(hzdjax.load_robot("digit"),
+                       GaitConfig(n_intervals=10, hessian_chunk=args.hessian_chunk))  # fmt: skip
+    return prob, grid(args, prob)[1]
+
+
 def _run_info() -> dict:
     """Versions, XLA flags, the gathers' mode and date: the part of every result that says
     where and how it ran."""

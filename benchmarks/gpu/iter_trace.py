@@ -34,8 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # benchmarks/: 
 
 import bench_solve  # noqa: E402
 
-import hzdjax  # noqa: E402
-from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess_batch  # noqa: E402
+from hzdjax.collocation import generic_guess_batch  # noqa: E402
 from hzdjax.solver import ipm  # noqa: E402
 
 # an instruction of XLA's compiled text and its metadata: name, op_name, stack frame
@@ -127,19 +126,14 @@ def device_events(log: str):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
-    ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
+    bench_solve.grid_arguments(ap)
     ap.add_argument("--warm", type=int, default=8, help="iterations before the timing")
     ap.add_argument("--iters", type=int, default=3, help="iterations traced")
-    ap.add_argument("--hessian-chunk", type=int, default=bench_solve.HESSIAN_CHUNK)
     ap.add_argument("--elimination", default="auto")
     ap.add_argument("--top", type=int, default=40)
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
-    jax.config.update("jax_enable_x64", True)
-    prob = GaitProblem(hzdjax.load_robot("digit"),
-                       GaitConfig(n_intervals=10, hessian_chunk=a.hessian_chunk))  # fmt: skip
-    _, P = bench_solve.grid(a, prob)
+    prob, P = bench_solve.grid_problem(a)
     o = ipm.IpmOptions(tol=1e-4, max_iter=500, elimination=a.elimination)
     solver = ipm.IpmSolver(prob.nlp, P[0], o)
     t0 = time.perf_counter()

@@ -24,24 +24,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # benchmarks/: 
 
 import bench_solve  # noqa: E402
 
-import hzdjax  # noqa: E402
-from hzdjax.collocation import GaitConfig, GaitProblem, generic_guess_batch  # noqa: E402
+from hzdjax.collocation import generic_guess_batch  # noqa: E402
 from hzdjax.solver import ipm  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=float, nargs=3, default=[0.15, 0.45, 11])
-    ap.add_argument("--speeds", type=float, nargs=3, default=[0.3, 1.0, 11])
+    bench_solve.grid_arguments(ap)
     ap.add_argument("--tails", type=int, nargs="+", default=[16, 32, 64, 0])
     ap.add_argument("--reps", type=int, default=2)
-    ap.add_argument("--hessian-chunk", type=int, default=bench_solve.HESSIAN_CHUNK)
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
-    jax.config.update("jax_enable_x64", True)
-    prob = GaitProblem(hzdjax.load_robot("digit"),
-                       GaitConfig(n_intervals=10, hessian_chunk=a.hessian_chunk))  # fmt: skip
-    _, P = bench_solve.grid(a, prob)
+    prob, P = bench_solve.grid_problem(a)
     B = len(P)
     o = ipm.IpmOptions(tol=1e-4, max_iter=500)
     solver = ipm.IpmSolver(prob.nlp, P[0], o)
