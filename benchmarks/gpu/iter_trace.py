@@ -132,6 +132,9 @@ def main() -> None:
     ap.add_argument("--elimination", default="auto")
     ap.add_argument("--top", type=int, default=40)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--save-hlo", default=None, metavar="DIR",
+                    help="write each program's compiled HLO module text there (for the "
+                    "kernels the trace could not attribute)")  # fmt: skip
     a = ap.parse_args()
     prob, P = bench_solve.grid_problem(a)
     o = ipm.IpmOptions(tol=1e-4, max_iter=500, elimination=a.elimination)
@@ -182,7 +185,11 @@ def main() -> None:
     opts = jax.profiler.ProfileOptions()
     opts.python_tracer_level = 0
     for prog, run in runs.items():
-        src = instruction_sources(module_text(progs[prog]))
+        text = module_text(progs[prog])
+        src = instruction_sources(text)
+        if a.save_hlo:
+            Path(a.save_hlo).mkdir(parents=True, exist_ok=True)
+            (Path(a.save_hlo) / f"{prog}.hlo.txt").write_text(text)
         log = tempfile.mkdtemp(prefix=f"iter-trace-{prog}-")
         jax.block_until_ready(run())
         with jax.profiler.trace(log, profiler_options=opts):

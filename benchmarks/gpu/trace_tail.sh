@@ -5,7 +5,7 @@
 source benchmarks/gpu/env.sh || exit 1
 if [ "${SKIPTRACE:-0}" != 1 ]; then
   HZDJAX_CACHE=/tmp/jaxcache-trace timeout "$(left)" python3 benchmarks/gpu/iter_trace.py \
-    --warm 8 --iters 3 --top 50 --out "$OUT/trace.json" 2>&1 | tee "$OUT/trace.log" | tail -n 160
+    --warm 8 --iters 3 --top 50 --out "$OUT/trace.json" --save-hlo "$OUT/hlo" 2>&1 | tee "$OUT/trace.log" | tail -n 160
 fi
 if [ "${SKIPTAIL:-0}" != 1 ]; then
   HZDJAX_CACHE=/tmp/jaxcache-tail timeout "$(left)" python3 benchmarks/gpu/tail_ab.py \
