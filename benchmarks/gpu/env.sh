@@ -18,6 +18,12 @@ use_ipopt() {  # cyipopt and the IPOPT libraries from .ipopt/ (gpu/ipopt_pack.sh
   mkdir -p /tmp/ipopt && tar xJf .ipopt/lib.tar.xz -C /tmp/ipopt || return 1
   export LD_LIBRARY_PATH=/tmp/ipopt/lib:$LD_LIBRARY_PATH
 }
+solve_grid() {  # NAME CACHE ARGS...: bench_solve on the 11 x 11 Digit grid at tol 1e-4 with
+  # an empty compilation cache of its own (/tmp/jaxcache-CACHE), JSON and log $OUT/NAME.*
+  HZDJAX_CACHE=/tmp/jaxcache-$2 timeout "$(left)" python3 benchmarks/bench_solve.py --robot digit \
+    --tol 1e-4 --max-iter 500 "${@:3}" --out "$OUT/$1.json" 2>&1 | tee "$OUT/$1.log" \
+    | grep -v "^  " | grep -v "^W1" | tail -n 60
+}
 left() { echo $(( ${BUDGET:-585} - SECONDS )); }  # seconds left of this call's budget
 library() {  # the 11 x 11 library in runs/df: solved here (cold cache) if not carried
   [ -f runs/df/library.h5 ] && return 0

@@ -7,13 +7,7 @@
 # without the pool, its own empty cache (fwd-solve.json / .log).
 source benchmarks/gpu/env.sh || exit 1
 use_ipopt || exit 1
-HZDJAX_CACHE=/tmp/jaxcache-pool timeout "$(left)" python3 benchmarks/bench_solve.py --robot digit \
-  --tol 1e-4 --max-iter 500 ${ARGS:---repeat} --ipopt-procs 16 --ipopt-points 16 \
-  --ipopt-deadline "${IPD:-150}" --out "$OUT/sc-solve.json" 2>&1 | tee "$OUT/sc-solve.log" \
-  | grep -v "^  " | tail -n 60
-if [ "${FORWARD:-0}" = 1 ]; then
-  HZDJAX_CACHE=/tmp/jaxcache-fwd timeout "$(left)" python3 benchmarks/bench_solve.py --robot digit \
-    --tol 1e-4 --max-iter 500 ${ARGS:---repeat} --elimination forward \
-    --out "$OUT/fwd-solve.json" 2>&1 | tee "$OUT/fwd-solve.log" | grep -v "^  " | tail -n 40
-fi
+solve_grid sc-solve pool ${ARGS:---repeat} --ipopt-procs 16 --ipopt-points 16 \
+  --ipopt-deadline "${IPD:-150}"
+[ "${FORWARD:-0}" = 1 ] && solve_grid fwd-solve fwd ${ARGS:---repeat} --elimination forward
 nvidia-smi --query-gpu=memory.used --format=csv,noheader

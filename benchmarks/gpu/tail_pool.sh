@@ -16,7 +16,5 @@ except Exception:
 ts = sorted({r['tail'] for r in rows})
 print(min(ts, key=lambda t: s.median(r['wall_s'] for r in rows if r['tail'] == t)))")
 echo "the tail batch for the run: $T"
-HZDJAX_CACHE=/tmp/jaxcache-pool timeout "$(left)" python3 benchmarks/bench_solve.py --robot digit \
-  --tol 1e-4 --max-iter 500 ${ARGS:---repeat 1 --no-profile} --tail "$T" --ipopt-procs 16 \
-  --ipopt-points 16 --ipopt-deadline "${IPD:-150}" --out "$OUT/sc-solve.json" 2>&1 \
-  | tee "$OUT/sc-solve.log" | grep -v "^  " | grep -v "^W1" | tail -n 60
+solve_grid sc-solve pool ${ARGS:---repeat 1 --no-profile} --tail "$T" --ipopt-procs 16 \
+  --ipopt-points 16 --ipopt-deadline "${IPD:-150}"

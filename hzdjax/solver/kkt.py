@@ -580,16 +580,13 @@ def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jn
         b = _solve_couplings(nlp, blk, fill[1], K - 1 - i, back=True)
         return (lu, perm), f, b
 
-    def lu_solve2(lp, b):  # both chains' stages in one batched solve
-        return _lu_solve(*lp, b[..., None])[..., 0]
-
     def fwd(carry, i):
         ff, fb, rG = carry
         kf, kb = i, K - 1 - i
         lp, (Cf, Ef), (Cb, Eb) = pair(i)
         rf = get(R, kf).at[:nl].add(ff)
         rb = get(R, kb) + Cb @ fb
-        x = lu_solve2(lp, jnp.stack([rf, rb]))
+        x = _lu_solve(*lp, jnp.stack([rf, rb]))  # both chains in one batched solve
         carry = (-Cf.T @ x[0], -x[1, :nl], rG - Ef.T @ x[0] - Eb.T @ x[1])
         return carry, jnp.stack([rf, rb])
 
@@ -636,7 +633,7 @@ def _solve_two_ended(nlp: StageNLP, blk: StageBlocks, fac: TwoEndedFactor, r: jn
             kf, kb = i, K - 1 - i
             lp, (Cf, Ef), (Cb, Eb) = pair(i)
             b = jnp.stack([rm[0] - Cf @ vf - Ef @ uG, rm[1].at[:nl].add(-vb) - Eb @ uG])
-            u = lu_solve2(lp, b)
+            u = _lu_solve(*lp, b)
             U = upd(upd(U, u[0], kf), u[1], kb)
             return (u[0, :nl], Cb.T @ u[1], U), None
 
