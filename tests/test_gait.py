@@ -295,3 +295,21 @@ def test_guess_batch_in_sub_batches_on_cpu(prob, monkeypatch):
     padded = guess.generic_guess_batch(prob, P[:1], pad_to=3)
     np.testing.assert_allclose(padded, one[:1], rtol=0, atol=1e-12)
     assert np.abs(one[0] - one[2]).max() > 1e-3  # distinct targets, distinct guesses
+
+
+def test_guess_program_makes_lapack_calls_in_order(prob):
+    """The batched guesses' program (on the CPU) makes its LAPACK calls (the IK's solves,
+    the impact's, the forces' least squares) one after the other: two at once hung jaxlib
+    0.10's CPU runtime on this 2-core machine (a 3 x 3 Digit grid's guesses in about half
+    of the runs, 2026-12-25; hzdjax.xla_cpu)."""
+    from hzdjax.collocation import guess
+    from hzdjax.xla_cpu import concurrent_lapack
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("XLA's CPU programs")
+    P = np.stack([np.asarray(prob.targets(a, b)) for a, b in ((0.3, 0.6), (0.4, 0.8))])
+    guess.generic_guess_batch(prob, P)
+    f = guess._CACHE[("batch", id(prob))][1]
+    hlo = f.lower(jnp.asarray(P)).compile().as_text()
+    assert "lapack_" in hlo  # the program has LAPACK calls to order
+    assert concurrent_lapack(hlo) == []

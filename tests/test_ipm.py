@@ -64,6 +64,7 @@ def test_inertia_option_same_optimum_as_ipopt(prob, batch, ipopt_solutions):
     the same optima, and the NaN point still isolated."""
     solver = IpmSolver(prob.nlp, batch[1][0], IpmOptions(max_iter=200, inertia="inertia"))
     sols = solver.solve_batch(*batch)
+    assert_lapack_ordered(solver)
     for ours, ref in zip(sols, ipopt_solutions, strict=False):
         assert ours.status == Status.CONVERGED, ours.message
         assert ours.max_violation <= FEAS_TOL
@@ -71,6 +72,28 @@ def test_inertia_option_same_optimum_as_ipopt(prob, batch, ipopt_solutions):
     assert sols[-1].status == Status.NON_FINITE
     with pytest.raises(ValueError, match="inertia"):
         IpmOptions(inertia="eigen")
+
+
+def assert_lapack_ordered(solver: IpmSolver) -> None:
+    """Every program the solver compiled on this CPU makes its LAPACK calls one after the
+    other (two at once can hang jaxlib 0.10's CPU runtime on a 2-core machine:
+    hzdjax.xla_cpu); at least one program checked."""
+    from hzdjax.xla_cpu import concurrent_lapack
+
+    if jax.default_backend() != "cpu":
+        return
+    progs = [(f"{key[:2]}", c) for key, ((start, pre, step), _) in solver._fns.items()
+             if key[1] == "split" for c in (start, *pre, step)]  # fmt: skip
+    assert progs, "no split programs compiled"
+    for name, c in progs:
+        assert concurrent_lapack(c.as_text()) == [], name
+
+
+def test_solver_programs_make_lapack_calls_in_order(ipm_solutions):
+    """The default solver's programs (forward elimination, curvature test) on this CPU:
+    no two LAPACK calls that may run at once (the inertia test's and the two-ended
+    elimination's programs are checked in their tests)."""
+    assert_lapack_ordered(ipm_solutions[0])
 
 
 def test_ipopt_converges_at_our_primal_dual_point(batch, ipm_solutions, ipopt_ref):
@@ -490,7 +513,9 @@ def _same_as_fixture(prob, batch, ipm_solutions, obj_rtol=None, **changes):
 
     solver, sols = ipm_solutions
     o = dataclasses.replace(solver.options, **changes)
-    again = IpmSolver(prob.nlp, batch[1][0], o).solve_batch(*batch)
+    solver = IpmSolver(prob.nlp, batch[1][0], o)
+    again = solver.solve_batch(*batch)
+    assert_lapack_ordered(solver)
     for ours, ref in zip(again, sols, strict=True):
         assert ours.status == ref.status and ours.iterations == ref.iterations
         if ref.status == Status.CONVERGED:

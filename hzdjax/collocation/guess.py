@@ -19,6 +19,7 @@ from hzdjax import hybrid
 from hzdjax import model as hm
 from hzdjax.collocation.gait import Gait, GaitProblem
 from hzdjax.model.dynamics import loops_from_kinematics
+from hzdjax.xla_cpu import after
 
 
 def _ik_residual(prob: GaitProblem, q, target):
@@ -79,8 +80,10 @@ def generic_guess_batch(prob: GaitProblem, P, pad_to: int | None = None) -> np.n
     if cpu:
         # on the CPU in batches of g, one program for all: jax 0.10.2's CPU backend hung
         # on the batch of 121 Digit guesses (every thread of the process idle, three runs
-        # of three, 2026-12-21), not on batches of 11; a guess differs from the whole
-        # batch's by rounding only (its lane moves its last bit)
+        # of three, 2026-12-21). The cause, found 2026-12-25 (a batch of 9 hung too): two
+        # LAPACK calls at once (hzdjax.xla_cpu), now ordered (below); the batches of g
+        # stay, one program for any grid. A guess differs from the whole batch's by
+        # rounding only (its lane moves its last bit)
         n = -(-n // g) * g
     P = np.concatenate([P, np.repeat(P[-1:], n - B, 0)])
     f = _CACHE[key][1]
@@ -105,7 +108,8 @@ def _generic_guess(prob: GaitProblem, p):
     robot = prob.robot
     L, speed, W, clear = p[0], p[1], p[2], p[3]
     T = L / speed
-    tau = jnp.linspace(0.0, 1.0, prob.n_nodes)
+    tau_np = np.linspace(0.0, 1.0, prob.n_nodes)
+    tau = jnp.asarray(tau_np)
     side = -1.0 if prob.config.stance == "left" else 1.0
     # swing foot from -L to +L (smooth), lifted by a sine arc; base from -L/2 to +L/2
     s = 0.5 - 0.5 * jnp.cos(jnp.pi * tau)
@@ -117,20 +121,33 @@ def _generic_guess(prob: GaitProblem, p):
     targets = jnp.stack([sw_x, sw_y, sw_z, base_x, base_y], 1)
     q0 = jnp.asarray(robot.q_nominal)
     Q = jax.vmap(lambda t: _ik(prob, t, q0))(targets)
-    # velocities and accelerations from a smooth fit of q over the phase
+    # velocities and accelerations from a smooth fit of q over the phase; the fits' basis
+    # matrices are constants, so their least squares are products with pseudo-inverses
+    # made here (no LAPACK call in the program beside the IK's: see below)
     deg = min(7, prob.n_nodes - 1)
-    A = bz.basis(deg, tau)
-    coef = jnp.linalg.lstsq(A, Q)[0]  # (deg+1, n)
+    coef = _basis_pinv(deg, tau_np) @ Q  # (deg+1, n)
     V = bz.basis_derivative(deg, tau, 1) @ coef / T
     Acc = bz.basis_derivative(deg, tau, 2) @ coef / T**2
-    U, LC, LL = jax.vmap(lambda q, v, a: _forces(prob, q, v, a))(Q, V, Acc)
-    alpha = jnp.linalg.lstsq(bz.basis(prob.config.degree, tau), Q[:, prob.out_idx])[0].T
+    alpha = (_basis_pinv(prob.config.degree, tau_np) @ Q[:, prob.out_idx]).T
     imp = hybrid.impact_map(robot, Q[-1], V[-1], prob.swing.side)
+    # the forces' least squares (an SVD) after the impact's solve (an LU), not beside it:
+    # two LAPACK calls at once hang jaxlib 0.10's CPU runtime on a 2-core machine
+    # (hzdjax.xla_cpu; tests/test_gait.py checks the program's order)
+    Q = after(Q, imp.impulse)
+    U, LC, LL = jax.vmap(lambda q, v, a: _forces(prob, q, v, a))(Q, V, Acc)
     gait = Gait(
         t=tau * T, q=Q, v=V, a=Acc, u=U, lam_c=LC, lam_l=LL, T=T, alpha=alpha,
         impulse=imp.impulse,
     )  # fmt: skip
     return prob.pack(gait)
+
+
+def _basis_pinv(degree: int, tau: np.ndarray) -> jnp.ndarray:
+    """The pseudo-inverse of the Bezier basis matrix at phases ``tau`` (constants), made
+    with numpy while tracing."""
+    with jax.ensure_compile_time_eval():
+        A = np.asarray(bz.basis(degree, tau))
+    return jnp.asarray(np.linalg.pinv(A))
 
 
 def _forces(prob: GaitProblem, q, v, a):

@@ -99,8 +99,9 @@ class IpmOptions:
     # the stage chain's elimination (kkt.factor's elimination): "forward", "two_ended" (from
     # both ends at once: 6 dependent LUs instead of Digit's 10, ~10 % off a GPU solve, ~9 MB
     # a gait more; benchmarks/README.md) or "auto": "two_ended" on a GPU, "forward" on a CPU
-    # (where jaxlib 0.10.2's runtime hung on the two-ended Digit program, as on the inertia
-    # variant's batches: see solve_states). The same solutions to rounding.
+    # (where it has no GPU's concurrency to gain and costs the memory; jaxlib 0.10.2's
+    # runtime hung on its Digit program, as on the inertia variant's batches, until their
+    # LAPACK calls were ordered: hzdjax.xla_cpu). The same solutions to rounding.
     elimination: str = "auto"
 
     def __post_init__(self):
@@ -832,14 +833,6 @@ class IpmSolver:
         the compiled program."""
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
-        if o.inertia == "inertia" and jax.default_backend() == "cpu" and Z0.shape[0] > 1:
-            # jaxlib 0.10.2's CPU runtime deadlocks (every thread idle in a futex, the host
-            # waiting on the result) on batches of 2 and more of this variant, its eigvalsh
-            # beside the LUs in the loop (measured: batches of 3 and 6, every time); one
-            # point at a time it runs: the batch's states are those points' states
-            sts = [self.solve_states(Z0[i : i + 1], P[i : i + 1], o, progress, segment)
-                   for i in range(Z0.shape[0])]  # fmt: skip
-            return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *sts)
         if self.split:
             return self._solve_split(Z0, P, o, progress, segment)
         start, run = self._segment_fns(o)

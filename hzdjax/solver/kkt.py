@@ -36,6 +36,7 @@ from jax.experimental.layout import Layout, with_layout_constraint
 
 from hzdjax.collocation.nlp import StageBlocks, StageHessian, StageNLP
 from hzdjax.solver import lu as blocked_lu
+from hzdjax.xla_cpu import after
 
 LU_METHODS = ("lapack", "blocked")  # the stage pivots' LU and coupling solve (factor's lu)
 # the stage chain's elimination order (factor's elimination): from the first stage, or from
@@ -395,7 +396,7 @@ def _factor_forward(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia, 
         stacks = tuple(put(a, x, k) for a, x in zip(stacks, (LU, perm, fill_E), strict=True))
         # the next pivot's link block and coupling; the final block
         carry = (-C.T @ XC, -C.T @ XE, G - E.T @ XE, stacks)
-        return carry, _negatives(S) if inertia else jnp.asarray(0)
+        return carry, _negatives(S, X) if inertia else jnp.asarray(0)
 
     # the factor's stacks are written in place in the loop's carry (batch-major under vmap,
     # as the solves read them: as the scan's outputs they would be stage-major, and copied
@@ -407,7 +408,7 @@ def _factor_forward(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia, 
     xs = (dxd, dyd, jnp.arange(K))
     (_, _, G, (lu, perm, fill)), neg = jax.lax.scan(body, init, xs)
     G_lu, G_perm = _lu(G)
-    neg = neg.sum() + _negatives(G) if inertia else jnp.asarray(-1)
+    neg = neg.sum() + _negatives(G, G_lu) if inertia else jnp.asarray(-1)
     return Factor(lu, perm, fill, G_lu, G_perm, neg)
 
 
@@ -438,8 +439,8 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
             A, E = A + C @ fr[0] @ C.T, E + C @ fr[1]
         return A, C, E
 
-    def count(S):
-        return _negatives(S) if inertia else jnp.asarray(0)
+    def count(S, dep):
+        return _negatives(S, dep) if inertia else jnp.asarray(0)
 
     def pair(carry, i):
         fl, fr, G, stacks = carry
@@ -460,7 +461,7 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
         stored = (_pinned(lu), perm, jnp.stack([fl[1], fr[1]]))  # both stages in one slab: in place
         stacks = tuple(_pinned(put2(a, x, i)) for a, x in zip(stacks, stored, strict=True))
         carry = ((FA[0], FE[0]), (FA[1], FE[1]), G, stacks)
-        return carry, count(Sf) + count(Sb)
+        return carry, count(jnp.stack([Sf, Sb]), X)  # both in one call
 
     # the factor's stacks are written in place in the loop's carry (batch-major under vmap,
     # as the solves read them: as the scan's outputs they would be stage-major, and copied
@@ -488,19 +489,21 @@ def _factor_two_ended(nlp: StageNLP, blk: StageBlocks, dz_diag, dy_diag, inertia
         X = _lu_solve(lu, perm, jnp.concatenate([C, E], 1))
         stacks = tuple(put(a, x, j) for a, x in zip(stacks, (lu, perm, fl[1]), strict=True))
         fl = (-C.T @ X[:, :nl], -C.T @ X[:, nl:])
-        return (fl, G - E.T @ X[:, nl:], neg + count(S), stacks), None
+        return (fl, G - E.T @ X[:, nl:], neg + count(S, X), stacks), None
 
     mstacks = (jnp.zeros((nm, nb, nb), dt), jnp.zeros((nm, nb), jnp.int32),
                jnp.zeros((nm, nl, nG), dt))  # fmt: skip
     xs = (jnp.arange(nm), jnp.asarray(middle), jnp.arange(nm) == nm - 1)
     (_, G, neg, (lu_m, perm_m, fill_m)), _ = jax.lax.scan(mid_body, (fl, G, neg, mstacks), xs)
     G_lu, G_perm = _lu(G)
-    neg = neg + _negatives(G) if inertia else jnp.asarray(-1)
+    neg = neg + _negatives(G, G_lu) if inertia else jnp.asarray(-1)
     return TwoEndedFactor(lu_s, perm_s, fill_s, lu_m, perm_m, fill_m, fr[1], G_lu, G_perm, neg)
 
 
-def _negatives(S: jnp.ndarray) -> jnp.ndarray:
-    """Negative eigenvalues of the symmetric S (its symmetric part), counted on the
+def _negatives(S: jnp.ndarray, dep: jnp.ndarray) -> jnp.ndarray:
+    """Negative eigenvalues of the symmetric S (its symmetric part; or of each of a stack
+    of them, summed), counted once ``dep`` is made (the pivot's LAPACK calls before this
+    one: two at once can hang jaxlib 0.10's CPU runtime, hzdjax.xla_cpu), on the
     congruent D S D, D = diag(1 / sqrt(row max |S_ij|)), which has the same inertia
     (Sylvester's law) and entries of magnitude <= 1. Unscaled, the count was noise late in a
     solve: a stage's pivot has more constraint rows than state columns (Digit: 220 and 192),
@@ -508,15 +511,20 @@ def _negatives(S: jnp.ndarray) -> jnp.ndarray:
     Sigma grows like 1 / mu (|S| ~ 1e9 at mu 1e-9): eigvalsh's error eps |S| then exceeds
     1e-10 and their signs flip at random (on 0.39 m at 0.44 m/s: a regularisation at every
     one of the last 30 iterations, where IPOPT needs none)."""
-    d = 1.0 / jnp.sqrt(jnp.maximum(jnp.abs(S).max(1), 1e-300))
-    S = d[:, None] * S * d[None, :]
-    return jnp.sum(jnp.linalg.eigvalsh(0.5 * (S + S.T)) < 0)
+    S = after(S, dep)
+    d = 1.0 / jnp.sqrt(jnp.maximum(jnp.abs(S).max(-1), 1e-300))
+    S = d[..., :, None] * S * d[..., None, :]
+    return jnp.sum(jnp.linalg.eigvalsh(0.5 * (S + jnp.swapaxes(S, -1, -2))) < 0)
 
 
 def solve(nlp: StageNLP, blk: StageBlocks, fac: Factor | TwoEndedFactor, r: jnp.ndarray):
     """Solve the KKT system factored by ``factor(nlp, blk, ...)`` for a right-hand side
     r = [r_z (n), r_y (m)] (flat order): forward substitution in the factor's elimination
     order, then back substitution in the reverse order."""
+    # every LAPACK call of the solve after the factorisation's last (its final block's
+    # LU): the forward substitution could otherwise start beside it, and two LAPACK calls
+    # at once can hang jaxlib 0.10's CPU runtime (hzdjax.xla_cpu; tests/test_ipm.py)
+    r = after(after(r, fac.G_lu), fac.neg)  # neg: the inertia's last eigenvalues, if any
     if isinstance(fac, TwoEndedFactor):
         return _solve_two_ended(nlp, blk, fac, r)
     return _solve_forward(nlp, blk, fac, r)
