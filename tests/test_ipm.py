@@ -82,8 +82,8 @@ def assert_lapack_ordered(solver: IpmSolver) -> None:
 
     if jax.default_backend() != "cpu":
         return
-    progs = [(f"{key[:2]}", c) for key, ((start, pre, step), _) in solver._fns.items()
-             if key[1] == "split" for c in (start, *pre, step)]  # fmt: skip
+    progs = [(f"{key[:2]}", c) for key, v in solver._fns.items() if key[1] == "split"
+             for c in (v[0][0], *v[0][1], v[0][2])]  # fmt: skip
     assert progs, "no split programs compiled"
     for name, c in progs:
         assert concurrent_lapack(c.as_text()) == [], name
@@ -195,14 +195,17 @@ def test_tail_size_default(prob, batch, monkeypatch):
 def test_tail_compaction_same_iterates(prob, batch, ipm_solutions, monkeypatch):
     """The split driver with a tail batch of two (IpmSolver(tail=2)): once the NaN point
     has stopped, the other two go on in a batch of two (gathered, solved, scattered back);
-    the final iterates are the full batch's. The tail's programs compile with the GPU's
+    the final iterates are the full batch's. The tail's programs compile after the chunk's
+    (their gate). The tail's programs compile with the GPU's
     tail options here too (on a CPU XLA ignores them)."""
     monkeypatch.setitem(ipm.TAIL_COMPILER_OPTIONS, jax.default_backend(),
                         ipm.TAIL_COMPILER_OPTIONS["gpu"])  # fmt: skip
     solver, sols = ipm_solutions
     tail = IpmSolver(prob.nlp, batch[1][0], solver.options, tail=2)
     assert tail.tail_size(len(batch[0])) == 2
-    tail.compile(*batch, wait_tail=True)  # else no compaction until the programs are ready
+    times = tail.compile(*batch, wait_tail=True)  # else no compaction until they are ready
+    # the tail's XLA compiles waited for the chunk's own (lowered beside them, compiled after)
+    assert times["tail"]["gate_wait_s"] >= 0 and times["tail"]["batch"] == 2
     st = tail.solve_states(*batch)
     it, k = tail.last_tail
     assert k == 2 and 0 < it < max(s.iterations for s in sols)

@@ -758,7 +758,8 @@ class IpmSolver:
         return jax.jit(fn, in_shardings=tuple(NamedSharding(mesh, s) for s in specs),
                        out_shardings=NamedSharding(mesh, Spec("batch")))  # fmt: skip
 
-    def _split_programs(self, o: IpmOptions, Z0, P, lowered=None, compiler_options=None):
+    def _split_programs(self, o: IpmOptions, Z0, P, lowered=None, compiler_options=None,
+                        gate=None):  # fmt: skip
         """The split driver's programs for these shapes, compiled ahead of time, and the
         seconds their compilation took (the first time): ``start(Z0, P)``, one program
         per part of ``StageNLP.blocks_pre`` (:func:`pre_blocks`; the gait NLP's: the node
@@ -770,10 +771,24 @@ class IpmSolver:
         (a callable, if given): called once every program is lowered, while they compile
         (the host's Python is idle then: the tail batch's tracing goes there).
         ``compiler_options``: XLA options for these compilations (:func:`_compile`; None:
-        the solver's)."""
+        the solver's). ``gate`` (a ``threading.Event``, or None): every program lowered
+        first, their XLA compilations started once it is set (the tail batch's: once the
+        chunk's own programs are compiled, whose compilations they would otherwise share the
+        host's cores with; the tail is needed ~20 iterations into a solve). A call that
+        compiles sets the event ``self._fns[(o, "compiled", shapes)]`` when done."""
         key = (o, "split", Z0.shape, P.shape)
         if key in self._fns:
             return self._fns[key]
+        import threading
+
+        compiled = self._fns.setdefault((o, "compiled", Z0.shape, P.shape), threading.Event())
+        try:
+            return self._split_compile(o, Z0, P, key, lowered, compiler_options, gate)
+        finally:
+            compiled.set()  # also on a failure: nothing waits for a compile that ended
+
+    def _split_compile(self, o, Z0, P, key, lowered, compiler_options, gate):
+        """:meth:`_split_programs`' work (its arguments)."""
         from concurrent.futures import ThreadPoolExecutor
 
         nlp, Pd = self.nlp, self.P
@@ -792,22 +807,36 @@ class IpmSolver:
 
         names = [f"pre{i}" for i in range(len(pres))]
         with ThreadPoolExecutor(len(pres) + 2) as ex:
+            held = []  # (name, lowered) waiting for the gate
+
+            def submit(name, lo):
+                if gate is None:
+                    return ex.submit(compile_, name, lo)
+                held.append((name, lo))
+                return None
+
             lo_start = start.lower(Z0, P)
             st = lo_start.out_info
-            jobs = [ex.submit(compile_, "start", lo_start)]
+            jobs = [submit("start", lo_start)]
             infos = []
             for name, f in zip(names, pres, strict=True):
                 lo = f.lower(st, P)
                 infos.append(lo.out_info)
-                jobs.append(ex.submit(compile_, name, lo))
+                jobs.append(submit(name, lo))
             lo_step = stp.lower(st, tuple(infos), P)
-            jobs.append(ex.submit(compile_, "step", lo_step))
+            jobs.append(submit("step", lo_step))
             t_lower = time.perf_counter() - t0
             if lowered is not None:
                 lowered()
+            t_gate = time.perf_counter()
+            if gate is not None:
+                gate.wait()
+                jobs = [ex.submit(compile_, name, lo) for name, lo in held]
+            t_gate = time.perf_counter() - t_gate
             res = [j.result() for j in jobs]
         out = (res[0], _Pre(res[1:-1]), res[-1])
         times = {"lower_s": t_lower, "compile_s": time.perf_counter() - t0,
+                 **({"gate_wait_s": t_gate} if gate is not None else {}),
                  **{f"{k}_done_s": v for k, v in done.items()}}  # fmt: skip
         self._fns[key] = (out, times)
         return out, times
@@ -946,9 +975,13 @@ class IpmSolver:
             fut = Future()
             opts = {**self.compiler_options, **TAIL_COMPILER_OPTIONS.get(jax.default_backend(), {})}
 
+            # the chunk's own compile, if under way: the tail's XLA compiles wait for it
+            gate = self._fns.get((o, "compiled", (B, *Z0.shape[1:]), (B, *P.shape[1:])))
+
             def work():  # daemon: exit waits only for XLA compiles already under way
                 try:
-                    progs, times = self._split_programs(o, Z0, P, compiler_options=opts)
+                    progs, times = self._split_programs(o, Z0, P, compiler_options=opts,
+                                                        gate=gate)  # fmt: skip
                     t0 = time.perf_counter()
                     st = progs[2].out_info  # the tail's states, as its step returns them
                     idx = jnp.zeros(Z0.shape[0], jnp.int32)
