@@ -5,7 +5,7 @@ split a batched call into chunks on XLA's intra-op thread pool, which has one th
 core, and wait for them on a pool thread. When as many such calls run at once as the pool
 has threads (two on a 2-core machine), every thread waits and none is left to run a chunk:
 the process hangs with every thread idle (measured here: the generic guesses of a 3 x 3
-Digit grid hung in about half of the runs, gdb showing the pool's two threads in an SVD and
+Digit grid hung in 9 of 14 runs, gdb showing the pool's two threads in an SVD and
 an LU, 2026-12-25; jaxlib 0.11 runs the chunks inline). XLA runs independent instructions of
 a program concurrently, so a program is safe when its LAPACK calls are ordered by data
 dependence: :func:`concurrent_lapack` finds the pairs that are not, in a compiled program's
@@ -116,10 +116,11 @@ def concurrent_lapack(hlo: str) -> list[tuple[str, str]]:
 
 def after(x, dep):
     """``x``, computed only once ``dep`` is: ``x + 0 * dep[0]``, a data dependence that
-    orders two LAPACK calls (above). XLA keeps the product of a float with zero (it is not
-    zero for an infinite or NaN ``dep``, and then neither is the result: a non-finite
-    factor gives a non-finite solve either way); ``jax.lax.optimization_barrier`` does not
-    survive XLA's CPU pipeline."""
+    orders two LAPACK calls (above). XLA keeps the product of a float with zero because it
+    is not zero for an infinite or NaN ``dep`` (and then neither is the result: a non-finite
+    factor gives a non-finite solve either way); a product with a flag known to be finite
+    (``0 * isfinite(dep[0])``) it folds away, and ``jax.lax.optimization_barrier`` does not
+    survive XLA's CPU pipeline (both tried, 2026-12-25)."""
     import jax.numpy as jnp
 
     return x + jnp.zeros((), x.dtype) * jnp.ravel(dep)[0].astype(x.dtype)

@@ -300,8 +300,8 @@ def test_guess_batch_in_sub_batches_on_cpu(prob, monkeypatch):
 def test_guess_program_makes_lapack_calls_in_order(prob):
     """The batched guesses' program (on the CPU) makes its LAPACK calls (the IK's solves,
     the impact's, the forces' least squares) one after the other: two at once hung jaxlib
-    0.10's CPU runtime on this 2-core machine (a 3 x 3 Digit grid's guesses in about half
-    of the runs, 2026-12-25; hzdjax.xla_cpu)."""
+    0.10's CPU runtime on this 2-core machine (a 3 x 3 Digit grid's guesses in 9 of 14
+    runs, 2026-12-25; hzdjax.xla_cpu)."""
     from hzdjax.collocation import guess
     from hzdjax.xla_cpu import concurrent_lapack
 

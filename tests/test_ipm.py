@@ -196,10 +196,11 @@ def test_tail_compaction_same_iterates(prob, batch, ipm_solutions, monkeypatch):
     """The split driver with a tail batch of two (IpmSolver(tail=2)): once the NaN point
     has stopped, the other two go on in a batch of two (gathered, solved, scattered back);
     the final iterates are the full batch's. The tail's programs compile after the chunk's
-    (their gate). The tail's programs compile with the GPU's
+    (their gate, the GPU's order: TAIL_AFTER_CHUNK). The tail's programs compile with the GPU's
     tail options here too (on a CPU XLA ignores them)."""
     monkeypatch.setitem(ipm.TAIL_COMPILER_OPTIONS, jax.default_backend(),
                         ipm.TAIL_COMPILER_OPTIONS["gpu"])  # fmt: skip
+    monkeypatch.setitem(ipm.TAIL_AFTER_CHUNK, jax.default_backend(), True)  # the GPU's order
     solver, sols = ipm_solutions
     tail = IpmSolver(prob.nlp, batch[1][0], solver.options, tail=2)
     assert tail.tail_size(len(batch[0])) == 2

@@ -590,6 +590,13 @@ class _Pre(tuple):
 # for the library's second chunk, whose stragglers (90 iterations) then ran in the whole
 # batch. Level 0 takes cuBLAS's default algorithms instead (the tail's batch is small).
 TAIL_COMPILER_OPTIONS = {"gpu": {"xla_gpu_autotune_level": 0}}  # jax.default_backend()'s names
+# Backends where the tail's XLA compiles wait for the chunk's own (lowered beside them, as
+# everywhere): on a GPU the solve needs one host core, so the tail's compiles, which were not
+# ready for the first solve anyway in cold H100 runs, go after the chunk's instead of
+# sharing the host with them (2026-12-25: the chunk's four programs finished together at
+# 46-52 s where the step alone took 17 s after its lowering). On a CPU the solve needs the
+# cores itself: the tail compiles beside the chunk's, as before.
+TAIL_AFTER_CHUNK = {"gpu": True}
 
 
 def _compile(lowered, options=None):
@@ -976,7 +983,8 @@ class IpmSolver:
             opts = {**self.compiler_options, **TAIL_COMPILER_OPTIONS.get(jax.default_backend(), {})}
 
             # the chunk's own compile, if under way: the tail's XLA compiles wait for it
-            gate = self._fns.get((o, "compiled", (B, *Z0.shape[1:]), (B, *P.shape[1:])))
+            gate = (self._fns.get((o, "compiled", (B, *Z0.shape[1:]), (B, *P.shape[1:])))
+                    if TAIL_AFTER_CHUNK.get(jax.default_backend(), False) else None)  # fmt: skip
 
             def work():  # daemon: exit waits only for XLA compiles already under way
                 try:
