@@ -19,7 +19,9 @@ use_ipopt() {  # cyipopt and the IPOPT libraries from .ipopt/ (gpu/ipopt_pack.sh
   export LD_LIBRARY_PATH=/tmp/ipopt/lib:$LD_LIBRARY_PATH
 }
 solve_grid() {  # NAME CACHE ARGS...: bench_solve on the 11 x 11 Digit grid at tol 1e-4 with
-  # an empty compilation cache of its own (/tmp/jaxcache-CACHE), JSON and log $OUT/NAME.*
+  # an empty compilation cache of its own (/tmp/jaxcache-CACHE, emptied first: on a warm
+  # machine an earlier call's programs stay there), JSON and log $OUT/NAME.*
+  rm -rf "/tmp/jaxcache-$2"
   HZDJAX_CACHE=/tmp/jaxcache-$2 timeout "$(left)" python3 benchmarks/bench_solve.py --robot digit \
     --tol 1e-4 --max-iter 500 "${@:3}" --out "$OUT/$1.json" 2>&1 | tee "$OUT/$1.log" \
     | grep -v "^  " | grep -v "^W1" | tail -n 60
