@@ -35,9 +35,8 @@ def _balanced(s: str, i: int) -> int:
     raise ValueError(f"unbalanced parentheses in HLO line: {s[:120]!r}")
 
 
-def _parse(hlo: str) -> tuple[dict, str]:
-    """{computation: {instruction: (operands, called computations, lapack target)}}, and
-    the entry computation's name."""
+def _parse(hlo: str) -> dict:
+    """{computation: {instruction: (operands, called computations, lapack target)}}."""
     comps: dict[str, dict] = {}
     entry, cur = None, None
     for line in hlo.splitlines():
@@ -67,7 +66,7 @@ def _parse(hlo: str) -> tuple[dict, str]:
         cur[name] = (_NAME.findall(args), called, lapack)
     if entry is None:
         raise ValueError("no ENTRY computation in the HLO text")
-    return comps, entry
+    return comps
 
 
 def _ancestors(instrs: dict, n: str, memo: dict) -> set:
@@ -88,7 +87,7 @@ def concurrent_lapack(hlo: str) -> list[tuple[str, str]]:
     make one (a while loop, a call, a fusion), of one computation with neither depending
     on the other: the pairs XLA's CPU runtime may run at the same time. Empty: every
     LAPACK call of the program runs after the one before it."""
-    comps, _ = _parse(hlo)
+    comps = _parse(hlo)
     memo: dict[str, bool] = {}
 
     def has_lapack(comp: str) -> bool:

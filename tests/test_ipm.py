@@ -82,8 +82,7 @@ def assert_lapack_ordered(solver: IpmSolver) -> None:
 
     if jax.default_backend() != "cpu":
         return
-    progs = [(f"{key[:2]}", c) for key, v in solver._fns.items() if key[1] == "split"
-             for c in (v[0][0], *v[0][1], v[0][2])]  # fmt: skip
+    progs = list(solver.compiled_programs())
     assert progs, "no split programs compiled"
     for name, c in progs:
         assert concurrent_lapack(c.as_text()) == [], name

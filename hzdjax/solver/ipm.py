@@ -926,26 +926,33 @@ class IpmSolver:
         (``pre*``'s outputs) plus the largest program's temporaries; the allocator's peak
         may add fragmentation and library workspaces."""
         out = {}
+        for name, c in self.compiled_programs():
+            try:
+                m = c.memory_analysis()
+            except Exception:  # noqa: BLE001 - not every backend has one
+                m = None
+            if m is None:
+                continue
+            out[name] = {
+                "argument": int(m.argument_size_in_bytes),
+                "output": int(m.output_size_in_bytes),
+                "alias": int(m.alias_size_in_bytes),
+                "temp": int(m.temp_size_in_bytes),
+                "code": int(m.generated_code_size_in_bytes),
+            }
+        return out
+
+    def compiled_programs(self):
+        """``("<batch>/<program>", compiled)`` for every split-driver program compiled so
+        far (the tail batch's once its background compilation is done; of two option sets
+        at one batch, both, the later last)."""
         for key, v in list(self._fns.items()):  # the tail's are stored as "split" too
             if len(key) < 4 or key[1] != "split":
                 continue
             (start, pre, step), _ = v
-            for name, c in (("start", start), *((f"pre{i}", f) for i, f in enumerate(pre)),
-                            ("step", step)):  # fmt: skip
-                try:
-                    m = c.memory_analysis()
-                except Exception:  # noqa: BLE001 - not every backend has one
-                    m = None
-                if m is None:
-                    continue
-                out[f"{key[2][0]}/{name}"] = {
-                    "argument": int(m.argument_size_in_bytes),
-                    "output": int(m.output_size_in_bytes),
-                    "alias": int(m.alias_size_in_bytes),
-                    "temp": int(m.temp_size_in_bytes),
-                    "code": int(m.generated_code_size_in_bytes),
-                }
-        return out
+            yield f"{key[2][0]}/start", start
+            yield from ((f"{key[2][0]}/pre{i}", f) for i, f in enumerate(pre))
+            yield f"{key[2][0]}/step", step
 
     def tail_size(self, B: int) -> int:
         """The tail batch for chunks of ``B`` (0: no compaction): ``tail`` if set (and
