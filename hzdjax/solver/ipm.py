@@ -363,11 +363,23 @@ def _direction(nlp, P, st: IpmState, blk, res: _Residuals, mu, o: IpmOptions,
         u, ok = attempt(dw)
         return u, ok, k + 1, dw
 
-    u0 = jnp.zeros(n + nlp.m, rhs.dtype)
-    u, ok, _, dw = jax.lax.while_loop(cond, body, (u0, jnp.asarray(False), 0, jnp.asarray(0.0)))
+    c0 = _tied((jnp.zeros(n + nlp.m, rhs.dtype), False, 0, 0.0), st.mu)
+    u, ok, _, dw = jax.lax.while_loop(cond, body, c0)
     dz, dy = u[:n], jnp.where(polish, 0.0, u[n:])
     ds = _where(ineq, kkt.jac_vec(nlp, blk, dz) + res.r_p)
     return _Direction(dz, ds, dy, dw, ok & (dw <= o.delta_w_max))
+
+
+def _tied(carry, ref):
+    """A loop's initial carry (a pytree; Python scalars become arrays of their types)
+    made to depend on ``ref``, an array of the point's own, with its values unchanged
+    (``where(isnan(ref), x, x)``, which XLA folds to x). Under vmap every carry is then
+    batched from the start, as the loop's predicate is: vmap's while_loop rule finds which
+    carries are batched by batching the body again until they stop changing, and an
+    unbatched counter or flag costs one more pass over the whole body (the step program's
+    two loops: 4.8 -> 3.0 s of tracing, Digit on a 2-core CPU, 2026-12-25)."""
+    t = jnp.isnan(jnp.ravel(ref)[0])
+    return jax.tree_util.tree_map(lambda x: jnp.where(t, x, x), carry)
 
 
 def _max_step(x, dx, has, tau):
@@ -516,8 +528,8 @@ def _line_search(nlp, P, p, st: IpmState, d: _Direction, res, o: IpmOptions,
         return ok, ftype, j + 1, a, pt
 
     pt0 = (st.z, st.s, st.f, st.c)
-    no = jnp.asarray(False)
-    ok, ftype, _, a, (z, s, f, c) = jax.lax.while_loop(cond, body, (no, no, 0, a_p, pt0))
+    c0 = _tied((False, False, 0, a_p, pt0), a_p)
+    ok, ftype, _, a, (z, s, f, c) = jax.lax.while_loop(cond, body, c0)
     # augment the filter after h-type steps
     add = ok & ~ftype & ~polish
     entry = jnp.stack([(1 - g_th) * theta, phi - g_ph * theta])
@@ -562,7 +574,7 @@ def run_steps(nlp: StageNLP, P: Problem, p, st: IpmState, o: IpmOptions, k) -> I
     """At most ``k`` (traced) more iterations of one point: the driver's while_loop."""
     c = jax.lax.while_loop(lambda c: ~terminated(c[0]) & (c[1] < k),
                            lambda c: (step(nlp, P, p, c[0], o), c[1] + 1),
-                           (st, jnp.zeros_like(k)))  # fmt: skip
+                           _tied((st, jnp.zeros_like(k)), st.mu))  # fmt: skip
     return _strong(c[0])
 
 
