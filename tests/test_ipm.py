@@ -229,6 +229,17 @@ def test_tail_compaction_same_iterates(prob, batch, ipm_solutions, monkeypatch):
     seen = []
     got = tail.solve_stream(Z6, P6, batch=len(batch[0]), on_done=lambda i, s: seen.append(i))
     assert sorted(seen) == list(range(6)) and tail.last_tail is not None
+    # where the stream's time went: an entry an iteration, its slots running (at most the
+    # batch's, then the tail's); a point takes a step call an iteration and one more (the
+    # call that finds it stopped: the NaN point's only one)
+    sp = tail.last_stream
+    assert sum(sp.running) == sum(s.iterations for s in got) + len(got)
+    assert (sp.slots, sp.points, sp.tail_batch) == (3, 6, 2)
+    assert len(sp.seconds) == len(sp.running) and max(sp.running) <= 3
+    assert sp.tail_from == tail.last_tail[0] and max(sp.running[sp.tail_from :]) <= 2
+    phases = sp.phases()
+    assert [p[0] for p in phases][-1] == "tail" and sum(p[1] for p in phases) == len(sp.seconds)
+    assert 0 < sp.queue_empty <= sp.tail_from and "tail" in sp.summary()
     for i, ref in zip(order, got, strict=True):
         assert ref.status == sols[i].status and ref.iterations == sols[i].iterations
         np.testing.assert_allclose(ref.z, sols[i].z, rtol=0, atol=1e-12)

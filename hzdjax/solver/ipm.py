@@ -679,6 +679,46 @@ def _refill(st, Pd, pend, Pp, src, mask):
     return jax.tree_util.tree_map(put, st, pend), put(Pd, Pp)
 
 
+class StreamProfile(NamedTuple):
+    """Where a stream's wall time went (:meth:`IpmSolver.solve_stream`, ``last_stream``):
+    per iteration of the batch, its seconds (the step, the status read, the stopped points'
+    solutions, the refill) and the slots running in it (indices from 0); ``queue_empty``:
+    the first iteration with no point left to start; ``tail_from``: the first in the tail
+    batch of ``tail_batch`` points (None: no compaction); ``refill_s``: of the total, the
+    seconds spent making and putting in new points' initial states."""
+
+    slots: int
+    points: int
+    seconds: tuple
+    running: tuple
+    queue_empty: int
+    tail_from: int | None
+    tail_batch: int
+    refill_s: float
+
+    def phases(self) -> list[tuple[str, int, float, float]]:
+        """(phase, iterations, seconds, mean running slots) of the phases that happened:
+        ``full`` (points waiting to start: every slot busy), ``drain`` (none waiting,
+        still in the batch of ``slots``), ``tail`` (in the tail batch)."""
+        n = len(self.seconds)
+        q = n if self.queue_empty is None else self.queue_empty
+        t = n if self.tail_from is None else self.tail_from
+        out = []
+        for name, a, b in (("full", 0, min(q, t)), ("drain", min(q, t), t), ("tail", t, n)):
+            if b > a:
+                out.append((name, b - a, float(sum(self.seconds[a:b])),
+                            float(np.mean(self.running[a:b]))))  # fmt: skip
+        return out
+
+    def summary(self) -> str:
+        """One line: the phases' iterations, seconds, s an iteration and running slots."""
+        parts = [f"{name} {k} it {sec:.1f} s ({sec / k:.2f} s/it, {run:.0f} running)"
+                 for name, k, sec, run in self.phases()]  # fmt: skip
+        tail = f" of {self.tail_batch}" if self.tail_from is not None else ""
+        return (f"stream of {self.points} points in {self.slots} slots: " + "; ".join(parts)
+                + tail + f"; refills {self.refill_s:.1f} s")  # fmt: skip
+
+
 def _max_steps(o: IpmOptions) -> int:
     """A step bound that never binds: every point stops by ``max_iter`` + 1 iterations."""
     return o.max_iter + 2
@@ -754,6 +794,7 @@ class IpmSolver:
         # the tail batch's programs at the end of the last solve: None (no tail), "ready",
         # "compiling" (not ready in time: no compaction) or "failed: <error>"
         self.last_tail_programs = None
+        self.last_stream = None  # StreamProfile of the last solve_stream (split driver)
 
     @property
     def n_devices(self) -> int:
@@ -1140,6 +1181,7 @@ class IpmSolver:
         are several devices: :meth:`solve_batch` a batch at a time."""
         Z0, P = np.asarray(Z0, float), np.asarray(P, float)
         N, o = Z0.shape[0], options or self.options
+        self.last_stream = None
         if N == 0:
             return []
         B = self.chunk_size(batch or N)
@@ -1176,8 +1218,13 @@ class IpmSolver:
         pend, Ppend, pend_first = None, None, 0  # a batch of initial states made ahead
         out: list[Solution | None] = [None] * N
         compacted, it = False, 0
+        secs, running, refill_s, q_empty, tail_from = [], [], 0.0, None, None
+        t_it = time.perf_counter()
         while True:
             it += 1
+            running.append(int(np.sum(slot < N)))
+            if q_empty is None and nxt >= N:
+                q_empty = it - 1
             st = stp(st, pre(st, Pd), Pd)
             status = np.asarray(st.status)
             now = time.perf_counter()
@@ -1192,6 +1239,7 @@ class IpmSolver:
                 slot[stopped] = N
             free = np.flatnonzero(slot >= N)
             if not compacted and nxt < N and free.size:  # the free slots take the next points
+                t_r = time.perf_counter()
                 src, mask = np.zeros(B, np.int32), np.zeros(B, bool)
                 for b in free[: N - nxt]:
                     if pend is None or nxt >= pend_first + B:
@@ -1202,6 +1250,10 @@ class IpmSolver:
                     src[b], mask[b], slot[b], since[b] = nxt - pend_first, True, nxt, now
                     nxt += 1
                 st, Pd = _refill(st, Pd, pend, Ppend, src, mask)
+                refill_s += time.perf_counter() - t_r
+            now = time.perf_counter()
+            secs.append(now - t_it)
+            t_it = now
             run = np.flatnonzero(slot < N)
             if not run.size and nxt >= N:
                 break
@@ -1211,11 +1263,13 @@ class IpmSolver:
                     and small.done() and small.exception() is None):  # fmt: skip
                 # the tail (see _solve_split): the running points go on in a batch of T
                 (_, pre, stp), _, (take, _) = small.result()
-                compacted, self.last_tail = True, (it, run.size)
+                compacted, self.last_tail, tail_from = True, (it, run.size), it
                 st, Pd = take((st, Pd), _tail_index(run, T, B)[0])
                 slot = np.concatenate([slot[run], np.full(T - run.size, N)])
                 since = np.concatenate([since[run], np.full(T - run.size, since[run[0]])])
         self.last_tail_programs = _future_state(small)
+        self.last_stream = StreamProfile(B, N, tuple(secs), tuple(running), q_empty, tail_from,
+                                         T, refill_s)  # fmt: skip
         return out
 
     def solve(self, z0, p, options: IpmOptions | None = None) -> Solution:

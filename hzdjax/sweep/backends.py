@@ -81,14 +81,16 @@ def solve_chunk(problem, P, Z0, backend: str, options: SolveOptions) -> list[Sol
     return list(solver.solve_batch(Z0, P))
 
 
-def solve_stream(problem, P, Z0, options: SolveOptions, on_done) -> None:
+def solve_stream(problem, P, Z0, options: SolveOptions, on_done):
     """Solve the points ``P`` (N, 4) from ``Z0`` (N, n) with the jax backend in one batch of
     ``options.batch`` slots kept full (:meth:`IpmSolver.solve_stream`), calling
-    ``on_done(i, solution)`` as point i stops."""
+    ``on_done(i, solution)`` as point i stops. Returns where its time went
+    (:class:`~hzdjax.solver.ipm.StreamProfile`; None where it ran chunk after chunk)."""
     P, Z0 = np.asarray(P, float), np.asarray(Z0, float)
     check_backend("jax", options.source)
     solver = _jax_solver(problem, P[0], options)
     solver.solve_stream(Z0, P, batch=options.batch or len(P), on_done=on_done)
+    return solver.last_stream
 
 
 def compile_ahead(problem, P, backend: str, options: SolveOptions):

@@ -121,6 +121,7 @@ class SweepResult:
     wall_time: float  # s, the whole run
     peak_memory: int | None = None  # bytes: the device's peak in use (backends that report it)
     chunk: int = 0  # gaits a device holds at once (a chunk, split over the devices)
+    stream: object = None  # solver.stream: where its time went (ipm.StreamProfile), or None
 
     @property
     def library(self) -> Path:
@@ -499,7 +500,7 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
     _print_header(s, progress)
     bar = Progress(s.grid.size, len(s.plan.chunks), progress)
     done = n_solved = 0
-    solve_wall, compiled = 0.0, None
+    solve_wall, compiled, profile = 0.0, None, None
     try:
         for c, pts in enumerate(s.plan.chunks):
             path = chunk_path(out, c)
@@ -536,7 +537,7 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
             bar.update(c, done, conv, solved, wall, float(np.sum(data["solve_time"])))
         if todo:
             n_solved += sum(len(p) for _, p in todo)
-            done, wall = _run_stream(s, opts, res, bar, todo, key, done)
+            done, wall, profile = _run_stream(s, opts, res, bar, todo, key, done)
             solve_wall += wall
     finally:
         bar.close()
@@ -556,6 +557,7 @@ def run_sweep(config_path, out=None, resume=False, backend=None, chunk=None, pro
         time.perf_counter() - t0,
         _peak_memory() if n_solved and s.cfg.solver.backend == "jax" else None,
         -(-s.plan.batch // max(n_dev, 1)),  # gaits a device holds at once
+        profile,
     )
     if progress:
         print_summary(s, result)
@@ -566,7 +568,7 @@ def _run_stream(s: Setup, opts, res: Results, bar: Progress, todo, key, done: in
     """The chunks ``todo`` [(chunk, points)] through one batch of slots kept full
     (``solver.stream``): their guesses first (the solver compiling meanwhile), then one
     :func:`backends.solve_stream`; each chunk's checkpoint is written as its last point
-    stops. Returns (gaits done, the stream's wall time)."""
+    stops. Returns (gaits done, the stream's wall time, its StreamProfile or None)."""
     P_all = s.grid.targets()
     t0 = time.perf_counter()
     compiled = backends.compile_ahead(s.problem, P_all[todo[0][1]], "jax", opts)
@@ -596,8 +598,8 @@ def _run_stream(s: Setup, opts, res: Results, bar: Progress, todo, key, done: in
         state["t"] = now
 
     Z0 = np.concatenate([g[0] for g in guesses])
-    backends.solve_stream(s.problem, P_all[pts_all], Z0, opts, on_done)
-    return state["done"], time.perf_counter() - t0
+    prof = backends.solve_stream(s.problem, P_all[pts_all], Z0, opts, on_done)
+    return state["done"], time.perf_counter() - t0, prof
 
 
 def _jax_process() -> tuple[int, int]:
@@ -662,6 +664,8 @@ def print_summary(s: Setup, r: SweepResult) -> None:
             else ""
         )
         print(f"peak device memory {r.peak_memory / 1e9:.2f} GB{per}")
+    if r.stream is not None:
+        print(r.stream.summary())
     print("written:")
     for f in r.files:
         print(f"  {f}")
