@@ -234,17 +234,53 @@ def test_tail_compaction_same_iterates(prob, batch, ipm_solutions, monkeypatch):
     # call that finds it stopped: the NaN point's only one)
     sp = tail.last_stream
     assert sum(sp.running) == sum(s.iterations for s in got) + len(got)
-    assert (sp.slots, sp.points, sp.tail_batch) == (3, 6, 2)
+    assert (sp.slots, sp.points, sp.tails) == (3, 6, ((tail.last_tail[0], 2),))
+    t0 = sp.tails[0][0]
     assert len(sp.seconds) == len(sp.running) and max(sp.running) <= 3
-    assert sp.tail_from == tail.last_tail[0] and max(sp.running[sp.tail_from :]) <= 2
+    assert max(sp.running[t0:]) <= 2 and 0 < sp.queue_empty <= t0
     phases = sp.phases()
-    assert [p[0] for p in phases][-1] == "tail" and sum(p[1] for p in phases) == len(sp.seconds)
-    assert 0 < sp.queue_empty <= sp.tail_from and "tail" in sp.summary()
+    assert phases[-1][0] == "tail 2" and sum(p[1] for p in phases) == len(sp.seconds)
+    assert "tail 2" in sp.summary()
     for i, ref in zip(order, got, strict=True):
         assert ref.status == sols[i].status and ref.iterations == sols[i].iterations
         np.testing.assert_allclose(ref.z, sols[i].z, rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="tail"):
         IpmSolver(prob.nlp, batch[1][0], solver.options, tail=-1)
+
+
+def test_tail_of_the_tail_same_iterates(prob, batch, ipm_solutions, monkeypatch):
+    """Two tail sizes (IpmSolver(tail=(2, 1))): once the NaN point has stopped the other two
+    go on in a batch of two; once the quicker of them (0.25 m at 0.9 m/s: 12 iterations
+    against 15) has stopped, the last goes on alone; each batch's programs compile after
+    the one before's (the GPU's order); the final iterates are the full batch's, streamed
+    too."""
+    monkeypatch.setitem(ipm.TAIL_AFTER_CHUNK, jax.default_backend(), True)  # the GPU's order
+    solver, _ = ipm_solutions
+    Z0, P = batch
+    p = np.asarray(prob.targets(0.25, 0.9))
+    Zw, Pw = np.stack([generic_guess(prob, p), Z0[0], Z0[2]]), np.stack([p, P[0], P[2]])
+    ref = solver.solve_batch(Zw, Pw)  # the full batch's programs (no tail on a CPU)
+    assert ref[0].iterations < ref[1].iterations and ref[2].status == Status.NON_FINITE
+    tail = IpmSolver(prob.nlp, P[0], solver.options, tail=(2, 1))
+    assert tail.tail_sizes(3) == (2, 1) and tail.tail_sizes(2) == (1,)
+    times = tail.compile(Zw, Pw, wait_tail=True)
+    assert [t["batch"] for t in times["tails"]] == [2, 1] and times["tail"]["batch"] == 2
+    got = tail.solutions(tail.solve_states(Zw, Pw))
+    (i1, k1, b1), (i2, k2, b2) = tail.last_tails
+    assert (k1, b1, k2, b2) == (2, 2, 1, 1) and i1 < i2 < ref[1].iterations
+    assert tail.last_tail == (i1, k1)
+    streamed = tail.solve_stream(Zw, Pw, batch=3)
+    sp = tail.last_stream
+    assert [T for _, T in sp.tails] == [2, 1] and sp.queue_empty == 0
+    assert [p[0] for p in sp.phases()] == ["drain", "tail 2", "tail 1"]
+    assert sum(sp.running) == sum(s.iterations for s in streamed) + 3
+    for a, b, r in zip(got, streamed, ref, strict=True):
+        for x in (a, b):
+            assert x.status == r.status and x.iterations == r.iterations
+            np.testing.assert_allclose(x.z, r.z, rtol=0, atol=1e-12)
+    for bad in ((2, 2), (1, 2), (2.0,), True):
+        with pytest.raises(ValueError, match="tail"):
+            IpmSolver(prob.nlp, P[0], solver.options, tail=bad)
 
 
 def test_polish_step_is_least_change_feasibility(prob, batch):

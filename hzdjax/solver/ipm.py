@@ -683,40 +683,37 @@ class StreamProfile(NamedTuple):
     """Where a stream's wall time went (:meth:`IpmSolver.solve_stream`, ``last_stream``):
     per iteration of the batch, its seconds (the step, the status read, the stopped points'
     solutions, the refill) and the slots running in it (indices from 0); ``queue_empty``:
-    the first iteration with no point left to start; ``tail_from``: the first in the tail
-    batch of ``tail_batch`` points (None: no compaction); ``refill_s``: of the total, the
-    seconds spent making and putting in new points' initial states."""
+    the first iteration with no point left to start; ``tails``: (first iteration, batch)
+    of each tail batch the stream went on in; ``refill_s``: of the total, the seconds
+    spent making and putting in new points' initial states."""
 
     slots: int
     points: int
     seconds: tuple
     running: tuple
     queue_empty: int
-    tail_from: int | None
-    tail_batch: int
+    tails: tuple
     refill_s: float
 
     def phases(self) -> list[tuple[str, int, float, float]]:
         """(phase, iterations, seconds, mean running slots) of the phases that happened:
         ``full`` (points waiting to start: every slot busy), ``drain`` (none waiting,
-        still in the batch of ``slots``), ``tail`` (in the tail batch)."""
+        still in the batch of ``slots``), ``tail T`` (in the tail batch of T)."""
         n = len(self.seconds)
-        q = n if self.queue_empty is None else self.queue_empty
-        t = n if self.tail_from is None else self.tail_from
-        out = []
-        for name, a, b in (("full", 0, min(q, t)), ("drain", min(q, t), t), ("tail", t, n)):
-            if b > a:
-                out.append((name, b - a, float(sum(self.seconds[a:b])),
-                            float(np.mean(self.running[a:b]))))  # fmt: skip
-        return out
+        t0 = self.tails[0][0] if self.tails else n
+        q = min(self.queue_empty, t0)
+        cuts = [("full", 0, q), ("drain", q, t0)]
+        ends = [a for a, _ in self.tails[1:]] + [n]
+        cuts += [(f"tail {T}", a, b) for (a, T), b in zip(self.tails, ends, strict=True)]
+        return [(name, b - a, float(sum(self.seconds[a:b])), float(np.mean(self.running[a:b])))
+                for name, a, b in cuts if b > a]  # fmt: skip
 
     def summary(self) -> str:
         """One line: the phases' iterations, seconds, s an iteration and running slots."""
         parts = [f"{name} {k} it {sec:.1f} s ({sec / k:.2f} s/it, {run:.0f} running)"
                  for name, k, sec, run in self.phases()]  # fmt: skip
-        tail = f" of {self.tail_batch}" if self.tail_from is not None else ""
         return (f"stream of {self.points} points in {self.slots} slots: " + "; ".join(parts)
-                + tail + f"; refills {self.refill_s:.1f} s")  # fmt: skip
+                + f"; refills {self.refill_s:.1f} s")  # fmt: skip
 
 
 def _max_steps(o: IpmOptions) -> int:
@@ -759,7 +756,10 @@ class IpmSolver:
     while XLA compiles those; or read from the persistent cache); until they are ready the
     chunk goes on at full width (if their compilation fails, to its end). The points are
     independent, so the compaction changes no iterate beyond the rounding of another batch
-    width. None: ``tail_size`` (on accelerators, chunks of 32 or more); 0: off.
+    width. A tuple of decreasing sizes: a tail of the tail (once at most the next size are
+    running, they go on in a batch of that size, and so on: a chunk's last straggler runs
+    its extra iterations in a batch of a few points). None: ``tail_sizes`` (on accelerators,
+    chunks of 32 or more); 0 or (): off.
 
     ``devices`` (None: one device, the default one; ``"all"``, N or a list): with more than
     one, a chunk's batch axis is split over them (``jax.shard_map`` over a one-axis Mesh);
@@ -786,11 +786,18 @@ class IpmSolver:
         if split and not can:
             raise ValueError("IpmSolver: split=True needs an NLP with blocks_fn and blocks_pre")
         self.split = can if split is None else bool(split)
-        if tail is not None and (isinstance(tail, bool) or not isinstance(tail, int) or tail < 0):
-            raise ValueError(f"IpmSolver: tail must be None or an int >= 0, got {tail!r}")
-        self.tail = tail
+        sizes = (tail,) if isinstance(tail, int) and not isinstance(tail, bool) else tail
+        if tail is not None and not (
+            isinstance(sizes, tuple)
+            and all(isinstance(t, int) and not isinstance(t, bool) and t >= 0 for t in sizes)
+            and all(a > b for a, b in zip(sizes, sizes[1:], strict=False))
+        ):  # fmt: skip
+            raise ValueError("IpmSolver: tail must be None, an int >= 0 or a tuple of "
+                             f"decreasing ints >= 0, got {tail!r}")  # fmt: skip
+        self.tail = None if tail is None else tuple(t for t in sizes if t > 0)
         self._fns = {}
         self.last_tail = None  # (iteration, points) of the last solve's compaction, if any
+        self.last_tails = []  # (iteration, points, batch) of each of its compactions
         # the tail batch's programs at the end of the last solve: None (no tail), "ready",
         # "compiling" (not ready in time: no compaction) or "failed: <error>"
         self.last_tail_programs = None
@@ -941,16 +948,18 @@ class IpmSolver:
         an iteration, the batch's statuses read after each (a few bytes: the device stays
         busy with the next dispatch); stopped points are carried unchanged, as in the
         while_loop, so the iterates are those of the one-program driver."""
-        T, tail = self._tail_starter(o, Z0, P)
+        sizes, tail = self._tail_starter(o, Z0, P)
         start, pre, stp = self._split_programs(o, Z0, P, lowered=tail)[0]
-        self.last_tail = None
-        small = tail() if T else None
+        self.last_tail, self.last_tails = None, []
+        smalls = tail() if sizes else []
         st = start(Z0, P)
-        full, back, k = None, None, Z0.shape[0]  # full: the batch's state while a tail runs
-        take = put_back = None
+        k, width = Z0.shape[0], Z0.shape[0]  # the running points' count bound; the batch's
+        outer = []  # (state, scatter indices, put_back) of each batch a tail left
 
-        def whole(st):  # the batch state, the tail's points (if any) put back
-            return st if full is None else put_back(full, st, back)
+        def whole(st):  # the batch state, the tails' points (if any) put back
+            for full, back, put_back in reversed(outer):
+                st = put_back(full, st, back)
+            return st
 
         for it in range(1, _max_steps(o) + 1):
             st = stp(st, pre(st, P), P)
@@ -959,14 +968,18 @@ class IpmSolver:
                 progress(jax.tree_util.tree_map(np.asarray, whole(st)))
             if not run.size:
                 break
-            if (full is None and small is not None and run.size <= T and small.done()
-                    and small.exception() is None):  # fmt: skip
+            lvl = len(outer)
+            if (lvl < len(sizes) and run.size <= sizes[lvl] and smalls[lvl].done()
+                    and smalls[lvl].exception() is None):  # fmt: skip
                 # the tail: the running points, padded with copies of the first, go on alone
-                (_, pre, stp), _, (take, put_back) = small.result()
-                full, k, self.last_tail = st, run.size, (it, run.size)
-                idx, back = _tail_index(run, T, Z0.shape[0])
+                (_, pre, stp), _, (take, put_back) = smalls[lvl].result()
+                idx, back = _tail_index(run, sizes[lvl], width)
+                outer.append((st, back, put_back))
+                self.last_tails.append((it, run.size, sizes[lvl]))
+                self.last_tail = self.last_tail or (it, run.size)
                 st, P = take((st, P), idx)
-        self.last_tail_programs = _future_state(small)
+                k, width = run.size, sizes[lvl]
+        self.last_tail_programs = _future_state(smalls[0] if smalls else None)
         return whole(st)
 
     def program_memory(self) -> dict:
@@ -1008,23 +1021,41 @@ class IpmSolver:
             yield f"{key[2][0]}/step", step
 
     def tail_size(self, B: int) -> int:
-        """The tail batch for chunks of ``B`` (0: no compaction): ``tail`` if set (and
-        smaller than B), else on an accelerator with one device and B >= 32 the power of
-        two nearest B / 4 (in log2): 32 for Digit's grid of 121, the fastest of 16 / 32 / 64
-        on an H200 (2026-12-25, benchmarks/README.md), 128 for the library's 666 slots."""
+        """The (first) tail batch for chunks of ``B`` (0: no compaction): see
+        :meth:`tail_sizes`."""
+        sizes = self.tail_sizes(B)
+        return sizes[0] if sizes else 0
+
+    def tail_sizes(self, B: int) -> tuple:
+        """The tail batches for chunks of ``B``, largest first (empty: no compaction):
+        ``tail``'s sizes smaller than B if set, else on an accelerator with one device and
+        B >= 32 the power of two nearest B / 4 (in log2): 32 for Digit's grid of 121, the
+        fastest of 16 / 32 / 64 on an H200 (2026-12-25, benchmarks/README.md), 128 for the
+        library's 666 slots; then, where it is 8 or more, an eighth of that (16 for the
+        666: the library's stragglers, 48-97 iterations against a median of 21, ran their
+        extra iterations in the batch of 128)."""
         if not self.split or self.n_devices > 1:
-            return 0
+            return ()
         if self.tail is not None:
-            return self.tail if 0 < self.tail < B else 0
+            return tuple(t for t in self.tail if t < B)
         if jax.default_backend() == "cpu" or B < 32:
-            return 0
-        return 1 << int(np.round(np.log2(B / 4)))
+            return ()
+        T = 1 << int(np.round(np.log2(B / 4)))
+        return (T, T // 8) if T // 8 >= 8 else (T,)
 
     def _tail_starter(self, o: IpmOptions, Z0, P):
-        """(T, a callable that starts the tail batch's programs and returns their future,
-        or None when there is no tail) for a chunk of these shapes."""
-        B, T = Z0.shape[0], self.tail_size(Z0.shape[0])
-        return T, ((lambda: self._tail_programs(o, Z0[:T], P[:T], B)) if T else None)
+        """(the tail sizes, a callable that starts their programs and returns their
+        futures, a list, or None when there is no tail) for a chunk of these shapes: each
+        size's programs with the movers from the batch before it (the chunk's, then the
+        previous tail's), its XLA compiles after that batch's where ``TAIL_AFTER_CHUNK``."""
+        sizes = self.tail_sizes(Z0.shape[0])
+        widths = (Z0.shape[0], *sizes)
+
+        def start():
+            return [self._tail_programs(o, Z0[:T], P[:T], W)
+                    for T, W in zip(sizes, widths, strict=False)]  # fmt: skip
+
+        return sizes, (start if sizes else None)
 
     def _tail_programs(self, o: IpmOptions, Z0, P, B: int):
         """A future of the tail batch's programs, compiled in a background thread of their
@@ -1042,9 +1073,12 @@ class IpmSolver:
             fut = Future()
             opts = {**self.compiler_options, **TAIL_COMPILER_OPTIONS.get(jax.default_backend(), {})}
 
-            # the chunk's own compile, if under way: the tail's XLA compiles wait for it
+            # the batch before's own compile (the chunk's, or the tail before this one's),
+            # if under way: this tail's XLA compiles wait for it
             gate = (self._fns.get((o, "compiled", (B, *Z0.shape[1:]), (B, *P.shape[1:])))
                     if TAIL_AFTER_CHUNK.get(jax.default_backend(), False) else None)  # fmt: skip
+            # this batch's event, made now: the next tail's gate (set when its compile ends)
+            self._fns.setdefault((o, "compiled", Z0.shape, P.shape), threading.Event())
 
             def work():  # daemon: exit waits only for XLA compiles already under way
                 try:
@@ -1077,7 +1111,7 @@ class IpmSolver:
         o = options or self.options
         Z0, P = jnp.asarray(Z0), jnp.asarray(P)
         if self.split:
-            T, tail = self._tail_starter(o, Z0, P)
+            sizes, tail = self._tail_starter(o, Z0, P)
 
             def lowered():
                 if tail:
@@ -1086,10 +1120,12 @@ class IpmSolver:
                     on_lowered()
 
             times = dict(self._split_programs(o, Z0, P, lowered=lowered)[1])
-            if T:  # started once the chunk's programs were lowered; waited for only if asked
-                small = tail()
+            if sizes:  # started once the chunk's programs were lowered; waited for if asked
+                smalls = tail()
                 if wait_tail:
-                    times["tail"] = {"batch": T, **small.result()[1]}
+                    times["tails"] = [{"batch": T, **f.result()[1]}
+                                      for T, f in zip(sizes, smalls, strict=True)]  # fmt: skip
+                    times["tail"] = times["tails"][0]
             return times
         start, run = self._segment_fns(o)
         t0 = time.perf_counter()
@@ -1203,10 +1239,10 @@ class IpmSolver:
             return jnp.asarray(Z0[i]), jnp.asarray(P[i])
 
         Zb, Pd = batch_of(0)
-        T, tail = self._tail_starter(o, Zb, Pd)
+        sizes, tail = self._tail_starter(o, Zb, Pd)
         start, pre, stp = self._split_programs(o, Zb, Pd, lowered=tail)[0]
-        small = tail() if T else None
-        self.last_tail = None
+        smalls = tail() if sizes else []
+        self.last_tail, self.last_tails = None, []
 
         def starts(first):  # the initial states and targets of a batch of points
             Zp, Pp = batch_of(first)
@@ -1217,8 +1253,8 @@ class IpmSolver:
         st, nxt = start(Zb, Pd), min(B, N)  # nxt: the next point to start
         pend, Ppend, pend_first = None, None, 0  # a batch of initial states made ahead
         out: list[Solution | None] = [None] * N
-        compacted, it = False, 0
-        secs, running, refill_s, q_empty, tail_from = [], [], 0.0, None, None
+        it, width = 0, B  # the batch's width: B, then each tail's
+        secs, running, refill_s, q_empty, tails = [], [], 0.0, None, []
         t_it = time.perf_counter()
         while True:
             it += 1
@@ -1238,7 +1274,7 @@ class IpmSolver:
                         on_done(int(slot[b]), got[j])
                 slot[stopped] = N
             free = np.flatnonzero(slot >= N)
-            if not compacted and nxt < N and free.size:  # the free slots take the next points
+            if width == B and nxt < N and free.size:  # the free slots take the next points
                 t_r = time.perf_counter()
                 src, mask = np.zeros(B, np.int32), np.zeros(B, bool)
                 for b in free[: N - nxt]:
@@ -1259,17 +1295,22 @@ class IpmSolver:
                 break
             if it > _max_steps(o) * (N // B + 2):  # cannot happen: every point stops in time
                 raise RuntimeError("IpmSolver.solve_stream: points still running")
-            if (not compacted and nxt >= N and small is not None and run.size <= T
-                    and small.done() and small.exception() is None):  # fmt: skip
+            lvl = len(tails)
+            if (nxt >= N and lvl < len(sizes) and run.size <= sizes[lvl]
+                    and smalls[lvl].done() and smalls[lvl].exception() is None):  # fmt: skip
                 # the tail (see _solve_split): the running points go on in a batch of T
-                (_, pre, stp), _, (take, _) = small.result()
-                compacted, self.last_tail, tail_from = True, (it, run.size), it
-                st, Pd = take((st, Pd), _tail_index(run, T, B)[0])
+                T = sizes[lvl]
+                (_, pre, stp), _, (take, _) = smalls[lvl].result()
+                self.last_tail = self.last_tail or (it, run.size)
+                self.last_tails.append((it, run.size, T))
+                tails.append((it, T))
+                st, Pd = take((st, Pd), _tail_index(run, T, width)[0])
                 slot = np.concatenate([slot[run], np.full(T - run.size, N)])
                 since = np.concatenate([since[run], np.full(T - run.size, since[run[0]])])
-        self.last_tail_programs = _future_state(small)
-        self.last_stream = StreamProfile(B, N, tuple(secs), tuple(running), q_empty, tail_from,
-                                         T, refill_s)  # fmt: skip
+                width = T
+        self.last_tail_programs = _future_state(smalls[0] if smalls else None)
+        self.last_stream = StreamProfile(B, N, tuple(secs), tuple(running), q_empty,
+                                         tuple(tails), refill_s)  # fmt: skip
         return out
 
     def solve(self, z0, p, options: IpmOptions | None = None) -> Solution:
