@@ -553,6 +553,8 @@ def main(argv=None) -> int:
         "wall_end_to_end_s": t_end_to_end,  # guesses, compilation and the first solve
         "tail_batch": solver.tail_size(chunk), "tail_first_call": tail_first,
         "tail_last_call": solver.last_tail,  # (iteration, points) of the compaction, if any
+        "tail_sizes": solver.tail_sizes(chunk),  # the tail batches, largest first
+        "tails_last_call": solver.last_tails,  # (iteration, points, batch) of each compaction
         "tail_programs_first_call": tail_programs,  # ready / compiling / failed: ... / None
         "tail_wait_before_repeat": tail_wait,  # {waited_s, the tail's compile times} or None
         "gaits_per_s": B / t_solve,
