@@ -283,6 +283,20 @@ def test_tail_of_the_tail_same_iterates(prob, batch, ipm_solutions, monkeypatch)
             IpmSolver(prob.nlp, P[0], solver.options, tail=bad)
 
 
+def test_stream_profile_phases():
+    """StreamProfile's phases and line, with and without tails (a streamed sweep prints it:
+    the quickstart's has none)."""
+    sp = ipm.StreamProfile(4, 9, (1.0, 0.5, 0.5, 0.5, 0.25, 0.1), (4, 4, 4, 3, 2, 1), 2, (), 0.1)
+    assert sp.phases() == [("full", 2, 1.5, 4.0), ("drain", 4, 1.35, 2.5)]
+    assert sp.summary().startswith("stream of 9 points in 4 slots: full 2 it 1.5 s")
+    sp = sp._replace(tails=((4, 2), (5, 1)))
+    assert [(p[0], p[1]) for p in sp.phases()] == [
+        ("full", 2), ("drain", 2), ("tail 2", 1), ("tail 1", 1)]  # fmt: skip
+    assert "tail 1 1 it 0.1 s" in sp.summary()
+    sp = sp._replace(queue_empty=0, tails=((0, 2),))  # no point waited; a tail at once
+    assert [p[0] for p in sp.phases()] == ["tail 2"]
+
+
 def test_polish_step_is_least_change_feasibility(prob, batch):
     """The feasibility polish (IpmOptions.polish): the step solves the linearised
     constraints J dz = -(c - s) on the equality rows, leaves the multipliers alone, and is

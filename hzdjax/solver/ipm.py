@@ -703,7 +703,7 @@ class StreamProfile(NamedTuple):
         t0 = self.tails[0][0] if self.tails else n
         q = min(self.queue_empty, t0)
         cuts = [("full", 0, q), ("drain", q, t0)]
-        ends = [a for a, _ in self.tails[1:]] + [n]
+        ends = [a for a, _ in self.tails[1:]] + [n] if self.tails else []
         cuts += [(f"tail {T}", a, b) for (a, T), b in zip(self.tails, ends, strict=True)]
         return [(name, b - a, float(sum(self.seconds[a:b])), float(np.mean(self.running[a:b])))
                 for name, a, b in cuts if b > a]  # fmt: skip
