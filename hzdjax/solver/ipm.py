@@ -716,6 +716,13 @@ class StreamProfile(NamedTuple):
                 + f"; refills {self.refill_s:.1f} s")  # fmt: skip
 
 
+def _tail_ready(sizes, smalls, lvl: int, n_running: int) -> bool:
+    """Whether the running points go on in the next tail batch, ``sizes[lvl]``: they fit
+    and its programs (the future ``smalls[lvl]``) compiled."""
+    return (lvl < len(sizes) and n_running <= sizes[lvl] and smalls[lvl].done()
+            and smalls[lvl].exception() is None)  # fmt: skip
+
+
 def _max_steps(o: IpmOptions) -> int:
     """A step bound that never binds: every point stops by ``max_iter`` + 1 iterations."""
     return o.max_iter + 2
@@ -796,12 +803,16 @@ class IpmSolver:
                              f"decreasing ints >= 0, got {tail!r}")  # fmt: skip
         self.tail = None if tail is None else tuple(t for t in sizes if t > 0)
         self._fns = {}
-        self.last_tail = None  # (iteration, points) of the last solve's compaction, if any
-        self.last_tails = []  # (iteration, points, batch) of each of its compactions
+        self.last_tails = []  # (iteration, points, batch) of the last solve's compactions
         # the tail batch's programs at the end of the last solve: None (no tail), "ready",
         # "compiling" (not ready in time: no compaction) or "failed: <error>"
         self.last_tail_programs = None
         self.last_stream = None  # StreamProfile of the last solve_stream (split driver)
+
+    @property
+    def last_tail(self):
+        """(iteration, points) of the last solve's first compaction, or None."""
+        return self.last_tails[0][:2] if self.last_tails else None
 
     @property
     def n_devices(self) -> int:
@@ -846,13 +857,18 @@ class IpmSolver:
         key = (o, "split", Z0.shape, P.shape)
         if key in self._fns:
             return self._fns[key]
-        import threading
-
-        compiled = self._fns.setdefault((o, "compiled", Z0.shape, P.shape), threading.Event())
+        compiled = self._compiled_event(o, Z0.shape, P.shape)
         try:
             return self._split_compile(o, Z0, P, key, lowered, compiler_options, gate)
         finally:
             compiled.set()  # also on a failure: nothing waits for a compile that ended
+
+    def _compiled_event(self, o: IpmOptions, z_shape, p_shape):
+        """The event set once the split programs for these shapes are compiled (or their
+        compile failed): made on first ask, by their compile or by the tail before."""
+        import threading
+
+        return self._fns.setdefault((o, "compiled", z_shape, p_shape), threading.Event())
 
     def _split_compile(self, o, Z0, P, key, lowered, compiler_options, gate):
         """:meth:`_split_programs`' work (its arguments)."""
@@ -950,7 +966,7 @@ class IpmSolver:
         while_loop, so the iterates are those of the one-program driver."""
         sizes, tail = self._tail_starter(o, Z0, P)
         start, pre, stp = self._split_programs(o, Z0, P, lowered=tail)[0]
-        self.last_tail, self.last_tails = None, []
+        self.last_tails = []
         smalls = tail() if sizes else []
         st = start(Z0, P)
         k, width = Z0.shape[0], Z0.shape[0]  # the running points' count bound; the batch's
@@ -969,14 +985,12 @@ class IpmSolver:
             if not run.size:
                 break
             lvl = len(outer)
-            if (lvl < len(sizes) and run.size <= sizes[lvl] and smalls[lvl].done()
-                    and smalls[lvl].exception() is None):  # fmt: skip
+            if _tail_ready(sizes, smalls, lvl, run.size):
                 # the tail: the running points, padded with copies of the first, go on alone
                 (_, pre, stp), _, (take, put_back) = smalls[lvl].result()
                 idx, back = _tail_index(run, sizes[lvl], width)
                 outer.append((st, back, put_back))
                 self.last_tails.append((it, run.size, sizes[lvl]))
-                self.last_tail = self.last_tail or (it, run.size)
                 st, P = take((st, P), idx)
                 k, width = run.size, sizes[lvl]
         self.last_tail_programs = _future_state(smalls[0] if smalls else None)
@@ -1078,7 +1092,7 @@ class IpmSolver:
             gate = (self._fns.get((o, "compiled", (B, *Z0.shape[1:]), (B, *P.shape[1:])))
                     if TAIL_AFTER_CHUNK.get(jax.default_backend(), False) else None)  # fmt: skip
             # this batch's event, made now: the next tail's gate (set when its compile ends)
-            self._fns.setdefault((o, "compiled", Z0.shape, P.shape), threading.Event())
+            self._compiled_event(o, Z0.shape, P.shape)
 
             def work():  # daemon: exit waits only for XLA compiles already under way
                 try:
@@ -1242,7 +1256,7 @@ class IpmSolver:
         sizes, tail = self._tail_starter(o, Zb, Pd)
         start, pre, stp = self._split_programs(o, Zb, Pd, lowered=tail)[0]
         smalls = tail() if sizes else []
-        self.last_tail, self.last_tails = None, []
+        self.last_tails = []
 
         def starts(first):  # the initial states and targets of a batch of points
             Zp, Pp = batch_of(first)
@@ -1254,7 +1268,7 @@ class IpmSolver:
         pend, Ppend, pend_first = None, None, 0  # a batch of initial states made ahead
         out: list[Solution | None] = [None] * N
         it, width = 0, B  # the batch's width: B, then each tail's
-        secs, running, refill_s, q_empty, tails = [], [], 0.0, None, []
+        secs, running, refill_s, q_empty = [], [], 0.0, None
         t_it = time.perf_counter()
         while True:
             it += 1
@@ -1295,22 +1309,20 @@ class IpmSolver:
                 break
             if it > _max_steps(o) * (N // B + 2):  # cannot happen: every point stops in time
                 raise RuntimeError("IpmSolver.solve_stream: points still running")
-            lvl = len(tails)
-            if (nxt >= N and lvl < len(sizes) and run.size <= sizes[lvl]
-                    and smalls[lvl].done() and smalls[lvl].exception() is None):  # fmt: skip
+            lvl = len(self.last_tails)
+            if nxt >= N and _tail_ready(sizes, smalls, lvl, run.size):
                 # the tail (see _solve_split): the running points go on in a batch of T
                 T = sizes[lvl]
                 (_, pre, stp), _, (take, _) = smalls[lvl].result()
-                self.last_tail = self.last_tail or (it, run.size)
                 self.last_tails.append((it, run.size, T))
-                tails.append((it, T))
                 st, Pd = take((st, Pd), _tail_index(run, T, width)[0])
                 slot = np.concatenate([slot[run], np.full(T - run.size, N)])
                 since = np.concatenate([since[run], np.full(T - run.size, since[run[0]])])
                 width = T
         self.last_tail_programs = _future_state(smalls[0] if smalls else None)
-        self.last_stream = StreamProfile(B, N, tuple(secs), tuple(running), q_empty,
-                                         tuple(tails), refill_s)  # fmt: skip
+        tails = tuple((i, T) for i, _, T in self.last_tails)
+        self.last_stream = StreamProfile(B, N, tuple(secs), tuple(running), q_empty, tails,
+                                         refill_s)  # fmt: skip
         return out
 
     def solve(self, z0, p, options: IpmOptions | None = None) -> Solution:
